@@ -5,7 +5,8 @@ the port is free and connecting to it otherwise, multicast scouting off, every o
 listener on loopback too, so nodes started in any order on one machine find each other
 and nothing is reachable from outside. ``--zenoh-config FILE`` (JSON5) replaces all of it.
 Data publishers are reliable with congestion control BLOCK: the default (DROP) would lose
-samples under load without a word.
+samples under load without a word. Zenoh's shared-memory transport is off for the same
+reason (``_base_config``).
 """
 
 from __future__ import annotations
@@ -30,6 +31,12 @@ def _base_config() -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
+    # zenoh's shared-memory transport (on by default since 1.x) carries a sample larger
+    # than 3 kB between processes of one host as a reference into a 16 MB pool; when a
+    # consumer falls behind for seconds (the recorder under rig replay --max), such
+    # samples were lost although publishers BLOCK (tests/test_bus.py): off, so that
+    # back-pressure reaches the publisher through the socket like any other sample
+    c.insert_json5("transport/shared_memory/enabled", "false")
     return c
 
 

@@ -85,6 +85,17 @@ def test_inbox_applies_back_pressure_instead_of_dropping(two_sessions):
     inbox.close()
 
 
+def test_sessions_keep_large_samples_off_zenohs_shared_memory():
+    """Zenoh's shared-memory transport (on by default) carries samples over 3 kB between
+    processes as references into a 16 MB pool; with a consumer slower than the publisher
+    for ~5 s it let the publisher run on and the samples were lost although it BLOCKs
+    (the probe channels' 4.2 kB blocks in rig replay --max → rig record;
+    bench/bench_zenoh_shm.py shows it with plain zenoh). Our sessions turn it off."""
+    import json
+
+    assert json.loads(bus._base_config().get_json("transport/shared_memory/enabled")) is False
+
+
 def test_a_dropping_inbox_never_holds_the_publisher_back_and_counts_what_it_drops(two_sessions):
     """The viewer's inbox: a consumer that must not slow the rig down."""
     a, b = two_sessions
