@@ -3,7 +3,9 @@
 MCAP fields as they are meant: ``log_time`` = when the message was received (or made,
 offline), ``publish_time`` = time of its first sample, ``sequence`` = the channel's
 sequence number. A chunk is closed at ``chunk_bytes`` or after ``flush_s`` seconds, so a
-killed recorder loses at most the chunk in progress. ``split_bytes`` / ``split_s`` start a
+killed recorder loses at most the chunk in progress; it is compressed at ``zstd_level``
+(1: the recorder keeps up with ``rig replay --max``; 3, zstd's default, is ~3× slower for
+files ~8 % smaller). The records are written by ``replay.mcapwriter``. ``split_bytes`` / ``split_s`` start a
 new file (``run.mcap``, ``run_001.mcap``, ...), each with the schemas and metadata it needs.
 """
 
@@ -12,9 +14,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
-
 from rig import wire
+
+from .mcapwriter import McapWriter
 
 PROFILE = "rig.v1"   # MCAP header profile: "protobuf messages of rig/wire.proto"
 
@@ -30,14 +32,14 @@ class LogWriter:
     def __init__(self, path: str | Path, *, metadata: dict[str, dict[str, str]] | None = None,
                  chunk_bytes: int = 1 << 20, flush_s: float = 1.0,
                  split_bytes: int | None = None, split_s: float | None = None,
-                 overwrite: bool = True):
+                 overwrite: bool = True, zstd_level: int = 1):
         """``overwrite=False`` never replaces a file: the series starts at the first free
         name (a recorder restarted after a crash continues beside the old, recoverable file)."""
         self.path = Path(path)
         self.overwrite = overwrite
         self._index = 0
         self.metadata = dict(metadata or {})
-        self.chunk_bytes, self.flush_s = chunk_bytes, flush_s
+        self.chunk_bytes, self.flush_s, self.zstd_level = chunk_bytes, flush_s, zstd_level
         self.split_bytes, self.split_s = split_bytes, split_s
         self.files: list[Path] = []
         self.messages = 0
@@ -54,7 +56,7 @@ class LogWriter:
             except FileExistsError:
                 index += 1
         self._index = index + 1
-        self._w = Writer(self._f, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
+        self._w = McapWriter(self._f, chunk_size=self.chunk_bytes, zstd_level=self.zstd_level)
         self._w.start(profile=PROFILE, library="virtual-rotor-rig")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -67,8 +69,10 @@ class LogWriter:
             self._w.add_metadata(name, data)
 
     def _close_file(self) -> None:
-        self._w.finish()
-        self._f.close()
+        try:
+            self._w.finish()
+        finally:
+            self._f.close()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record now, and in every later split file too."""
@@ -110,14 +114,14 @@ class LogWriter:
         this when idle too, so a quiet bus does not leave messages only in memory)."""
         now = time.monotonic()
         if self._pending and now - self._t_flush >= self.flush_s:
-            self._w.flush()
+            self._w.close_chunk()
             self._pending = 0
             self._t_flush = now
 
     def _due_split(self, nbytes: int, log_ns: int) -> bool:
         if self._first_log_ns is None:
             return False
-        if self.split_bytes is not None and self._f.tell() + nbytes > self.split_bytes:
+        if self.split_bytes is not None and self._w.tell() + nbytes > self.split_bytes:
             return True
         return self.split_s is not None and (log_ns - self._first_log_ns) >= self.split_s * 1e9
 

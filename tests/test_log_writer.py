@@ -99,3 +99,64 @@ def test_a_writer_that_must_not_overwrite_continues_beside_an_old_file(tmp_path)
     assert p.read_bytes() == b"the crashed run's file"              # untouched
     assert files[0] == split_name(p, 1) and len(files) > 1
     assert len(set(files)) == len(files) and p not in files
+
+
+def test_the_file_is_what_the_mcap_package_reads_indexed(tmp_path):
+    """replay.mcapwriter writes the records itself: the indexed reader of the mcap package
+    (chunk and message indexes, statistics, summary offsets) agrees with what was written."""
+    from mcap.reader import make_reader
+
+    p = tmp_path / "run.mcap"
+    with LogWriter(p, chunk_bytes=15_000) as w:
+        for m in _blocks(60):
+            w.write_outgoing(m)
+        w.write("rig/virtual/speed", "rig.v1.Speed", pb.Speed(t_ns=5, rpm=1.0, sequence=0).SerializeToString(),
+                log_ns=1_700_000_000_000_000_000 + 1, publish_ns=5)
+    with open(p, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert s.statistics.message_count == 61 and s.statistics.chunk_count == len(s.chunk_indexes) > 3
+        assert sum(s.statistics.channel_message_counts.values()) == 61
+        assert all(ci.message_index_offsets for ci in s.chunk_indexes)
+        got = [(c.topic, m.sequence) for _s, c, m in r.iter_messages(log_time_order=True)]
+    assert got[:2] == [("rig/virtual/sensor/frame3_h", 0), ("rig/virtual/speed", 0)]
+    assert [q for t, q in got if t.endswith("frame3_h")] == list(range(60))
+
+
+class _FullDisk:
+    """A file that takes ``room`` bytes, then says the disk is full."""
+
+    def __init__(self, room):
+        self.room, self.n = room, 0
+
+    def write(self, b):
+        import errno
+
+        if self.n + len(b) > self.room:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.n += len(b)
+        return len(b)
+
+    def tell(self):
+        return self.n
+
+    def flush(self):
+        pass
+
+
+def test_a_full_disk_met_by_the_writer_thread_is_raised_to_the_caller():
+    import pytest
+
+    from replay.mcapwriter import McapWriter
+
+    w = McapWriter(_FullDisk(50_000), chunk_size=10_000)
+    w.start(profile="rig.v1")
+    sid = w.register_schema("rig.v1.SampleBlock", "protobuf", b"")
+    ch = w.register_channel("rig/virtual/sensor/frame3_h", "protobuf", sid)
+    with pytest.raises(OSError, match="No space left"):
+        for m in _blocks(500):                      # ~1 MB: the disk fills on the way
+            w.add_message(ch, m.publish_ns, m.data, m.publish_ns, m.sequence)
+        w.flush()
+    with pytest.raises(OSError):
+        w.finish()                                   # and the worker is gone, nothing hangs
+    assert not w._worker.is_alive()
