@@ -20,6 +20,7 @@ import errno
 import json
 import queue
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -118,13 +119,65 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     listeners = [bus.listen(session, f"{rig_keys}/control/snapshot", on_control),
                  bus.listen(session, f"{rig_keys}/diag/**", on_diag)] if snap else []
     tok = bus.token(session, f"rig/{rid}/node/recorder")
+    routes: dict[tuple[str, str | None], _Route | None] = {}
     t_quiet = None
+
+    def take(batch: list) -> bool:
+        """Write a batch of samples; False when writing failed (the reason is said)."""
+        for key, schema, data, recv_ns in batch:
+            route = routes.get((key, schema), _UNSEEN)
+            if route is _UNSEEN:
+                route = _route(key, schema)
+                if len(routes) < 10_000:              # keys are few; a flood of new ones is not kept
+                    routes[(key, schema)] = route
+            if route is None:
+                summary.skipped += 1
+                continue
+            if route is _CONTROL:
+                continue                              # commands to nodes, not data
+            try:
+                msg = route.cls.FromString(data)
+            except wire.DECODE_ERRORS:
+                summary.skipped += 1
+                continue
+            if route.status and msg.node == "replay":
+                summary.replay_status += 1
+                if msg.state == "finished":
+                    finished.add((route.rig, "replay"))
+                continue
+            if route.rig not in meta_done:
+                meta_done.add(route.rig)
+                record_ = _fetch_meta(session, route.rig, log)
+                if record_ is not None:
+                    for w in (writer, snap):
+                        if w is not None:
+                            w.add_metadata(*record_)
+            publish_ns, seq = route.stamp(msg)
+            gap = tracker.observe(key, seq)
+            if gap:
+                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}")
+            if writer is not None:
+                try:
+                    writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
+                except OSError as e:
+                    what = "disk full" if e.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
+                    summary.reason = f"{what}: {e.strerror or e} after {summary.messages} messages"
+                    log(f"record: {summary.reason}; stopping, the file keeps what was written")
+                    return False
+            if snap is not None:
+                snap.add(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
+            summary.messages += 1
+            summary.bytes += len(data)
+            if route.status and msg.state == "finished":
+                finished.add((route.rig, msg.node or "rig"))
+        return True
+
     try:
         while True:
             while snap is not None and not triggers.empty():
                 snap.trigger(*triggers.get_nowait())
-            item = inbox.get(0.1)
-            if item is None:
+            batch = inbox.get_batch(0.1)
+            if not batch:
                 if writer is not None:
                     writer.tick()
                 if snap is not None:
@@ -140,49 +193,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                         break
                 continue
             t_quiet = None
-            key, schema, data, recv_ns = item
-            if wire.topic_kind(key) == "control":
-                continue                              # commands to nodes, not data
-            cls = wire.BY_SCHEMA.get(schema or "")
-            if cls is None or wire.message_class(key) is not cls:
-                summary.skipped += 1
-                continue
-            try:
-                msg = wire.decode(cls, data)
-            except ValueError:
-                summary.skipped += 1
-                continue
-            rig = key.split("/")[1]
-            if isinstance(msg, wire.pb.RigStatus) and msg.node == "replay":
-                summary.replay_status += 1
-                if msg.state == "finished":
-                    finished.add((rig, "replay"))
-                continue
-            if rig not in meta_done:
-                meta_done.add(rig)
-                record_ = _fetch_meta(session, rig, log)
-                if record_ is not None:
-                    for w in (writer, snap):
-                        if w is not None:
-                            w.add_metadata(*record_)
-            publish_ns, seq = wire.stamp(msg)
-            gap = tracker.observe(key, seq)
-            if gap:
-                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}")
-            if writer is not None:
-                try:
-                    writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
-                except OSError as e:
-                    what = "disk full" if e.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
-                    summary.reason = f"{what}: {e.strerror or e} after {summary.messages} messages"
-                    log(f"record: {summary.reason}; stopping, the file keeps what was written")
-                    break
-            if snap is not None:
-                snap.add(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
-            summary.messages += 1
-            summary.bytes += len(data)
-            if isinstance(msg, wire.pb.RigStatus) and msg.state == "finished":
-                finished.add((rig, msg.node or "rig"))
+            if not take(batch):
+                break
     finally:
         if writer is not None:
             try:
@@ -198,6 +210,31 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
         tok.undeclare()
     summary.missing = dict(tracker.missing)
     return summary
+
+
+@dataclass(frozen=True)
+class _Route:
+    """What the recorder does with a (key, schema): decode as ``cls``, stamp, file under ``rig``."""
+    cls: type
+    stamp: Callable
+    rig: str
+    status: bool                      # a RigStatus: its node and state are looked at
+
+
+_UNSEEN = object()
+_CONTROL = object()
+
+
+def _route(key: str, schema: str | None):
+    """The route of a new (key, schema): ``_CONTROL`` for commands to nodes (not data),
+    None for samples that are not our messages (counted, not written)."""
+    kind = wire.topic_kind(key)
+    if kind == "control":
+        return _CONTROL
+    cls = wire.BY_SCHEMA.get(schema or "")
+    if cls is None or wire.message_class(key) is not cls:
+        return None
+    return _Route(cls=cls, stamp=wire.STAMPERS[cls], rig=key.split("/")[1], status=cls is wire.pb.RigStatus)
 
 
 def _node_of(liveliness_key: str) -> tuple[str, str]:

@@ -11,8 +11,8 @@ reason (``_base_config``).
 
 from __future__ import annotations
 
+import collections
 import json
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -150,42 +150,90 @@ class Inbox:
 
     ``drop_when_full=True`` is for consumers that must never slow the rig down (the
     viewer): a sample that finds the queue full is dropped and counted in ``dropped``.
+
+    The queue is a deque and two events, not a ``queue.Queue``: at ``rig replay --max``
+    ~30 k samples a second pass through here, and ``get_batch`` takes all that waits at
+    once. The deque's append and popleft are atomic; each side sets a flag before it
+    re-checks the deque and sleeps, and the other side wakes it only when that flag is up,
+    so no wake-up is lost and none is paid for while both are busy.
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, maxsize: int = 4096, *,
                  drop_when_full: bool = False):
-        self.queue: queue.Queue = queue.Queue(maxsize)
+        self.maxsize = maxsize
         self.dropped = 0
+        self._items: collections.deque = collections.deque()
         self._drop = drop_when_full
         self._closed = threading.Event()
+        self._ready = threading.Event()          # set by the producer for a waiting consumer
+        self._room = threading.Event()           # set by the consumer for a waiting producer
+        self._consumer_waits = False
+        self._producer_waits = False
         self._sub = session.declare_subscriber(key_expr, self._put)
 
     def _put(self, sample: zenoh.Sample) -> None:
         item = (str(sample.key_expr), schema_of(sample), sample.payload.to_bytes(), time.time_ns())
-        if not self._drop:
+        items = self._items
+        if len(items) >= self.maxsize:
+            if self._drop:
+                self.dropped += 1
+                return
             # wait for room (back-pressure), but not past close(): a consumer that has
             # stopped reading must not leave zenoh's thread blocked forever
-            while not self._closed.is_set():
-                try:
-                    self.queue.put(item, timeout=0.1)
+            while len(items) >= self.maxsize:
+                if self._closed.is_set():
                     return
-                except queue.Full:
-                    continue
-            return
-        try:
-            self.queue.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
+                self._room.clear()
+                self._producer_waits = True
+                if len(items) >= self.maxsize:
+                    self._room.wait(0.1)
+                self._producer_waits = False
+        items.append(item)
+        if self._consumer_waits:
+            self._ready.set()
+
+    def _wait(self, timeout_s: float) -> bool:
+        """Wait until something is queued (or the timeout passes); True when it is."""
+        items = self._items
+        if items:
+            return True
+        if timeout_s <= 0:
+            return False
+        self._ready.clear()
+        self._consumer_waits = True
+        if not items:
+            self._ready.wait(timeout_s)
+        self._consumer_waits = False
+        return bool(items)
+
+    def _taken(self) -> None:
+        if self._producer_waits:
+            self._room.set()
 
     def get(self, timeout_s: float):
         """(key, schema, payload, receive time ns), or None after the timeout."""
-        try:
-            return self.queue.get(timeout=timeout_s)
-        except queue.Empty:
+        if not self._wait(timeout_s):
             return None
+        item = self._items.popleft()
+        self._taken()
+        return item
+
+    def get_batch(self, timeout_s: float, max_items: int = 1024) -> list:
+        """Every item waiting (up to ``max_items``), in order; [] after the timeout."""
+        if not self._wait(timeout_s):
+            return []
+        items = self._items
+        pop = items.popleft
+        out = [pop() for _ in range(min(len(items), max_items))]
+        self._taken()
+        return out
+
+    def qsize(self) -> int:
+        return len(self._items)
 
     def close(self) -> None:
         self._closed.set()
+        self._room.set()
         self._sub.undeclare()
 
 

@@ -1323,7 +1323,7 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
             if item is not None:
                 v.ingest(*item)
                 for _ in range(256):            # drain what is there before the wall-clock work
-                    item = inbox.get(0.0) if inbox.queue.qsize() else None
+                    item = inbox.get(0.0) if inbox.qsize() else None
                     if item is None:
                         break
                     v.ingest(*item)
@@ -1337,7 +1337,7 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
                 log(f"view: {now - t_start:6.0f} s  {(c['samples'] - c_line['samples']) / dt / 1e3:6.1f} kS/s  "
                     f"lag p50 {v.lag.percentile_ms(50):.0f} ms, max {v.lag_line_max_s * 1e3:.0f} ms (last "
                     f"{dt:.0f} s)  "
-                    f"queue {inbox.queue.qsize()}  dropped {c['dropped']}  missing {c['missing']}  "
+                    f"queue {inbox.qsize()}  dropped {c['dropped']}  missing {c['missing']}  "
                     f"memory {rss_mb():.0f} MB")
                 t_line, c_line, v.lag_line_max_s = now, dict(c), 0.0
             if duration_s is not None and now - t_start >= duration_s:

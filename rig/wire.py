@@ -9,6 +9,7 @@ encoding, so a recorder or a reader never guesses.
 from __future__ import annotations
 
 import json
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,11 +74,14 @@ def file_descriptor_set(cls: type[Message]) -> bytes:
     return fds.SerializeToString()
 
 
+DECODE_ERRORS = (DecodeError, RuntimeWarning, ValueError)   # what ``FromString`` raises on bad bytes
+
+
 def decode(cls: type[Message], data: bytes) -> Message:
     """Parse ``data`` as ``cls``; a ValueError (one line) when the bytes are not one."""
     try:
         return cls.FromString(data)
-    except (DecodeError, RuntimeWarning, ValueError) as e:
+    except DECODE_ERRORS as e:
         raise ValueError(f"payload: not a {schema_name(cls)} ({e})") from None
 
 
@@ -119,18 +123,26 @@ class Outgoing:
     sequence: int
 
 
+# message class → its (publish time, sequence) fields: the time of the first sample for
+# data, the wall time of making it for a status
+STAMP_FIELDS: dict[type[Message], tuple[str, str]] = {
+    pb.SampleBlock: ("t0_ns", "sequence"),
+    pb.Keyphasor: ("t0_ns", "sequence"),
+    pb.GroundTruth: ("t0_ns", "sequence"),
+    pb.Speed: ("t_ns", "sequence"),
+    pb.RigStatus: ("wall_ns", "sequence"),
+    pb.DiagReport: ("t_start_ns", "sequence"),
+}
+STAMPERS = {cls: operator.attrgetter(*f) for cls, f in STAMP_FIELDS.items()}
+
+
 def stamp(msg: Message) -> tuple[int, int]:
     """(publish time ns, sequence) of a decoded message: MCAP's publish_time and sequence.
     The time of the first sample for data, the wall time of making it for a status."""
-    if isinstance(msg, pb.SampleBlock | pb.Keyphasor | pb.GroundTruth):
-        return msg.t0_ns, msg.sequence
-    if isinstance(msg, pb.Speed):
-        return msg.t_ns, msg.sequence
-    if isinstance(msg, pb.RigStatus):
-        return msg.wall_ns, msg.sequence
-    if isinstance(msg, pb.DiagReport):
-        return msg.t_start_ns, msg.sequence
-    raise ValueError(f"message: no stamp for {type(msg).__name__}")
+    get = STAMPERS.get(type(msg))
+    if get is None:
+        raise ValueError(f"message: no stamp for {type(msg).__name__}")
+    return get(msg)
 
 
 def meta_record(meta: dict) -> tuple[str, dict[str, str]]:

@@ -85,6 +85,27 @@ def test_inbox_applies_back_pressure_instead_of_dropping(two_sessions):
     inbox.close()
 
 
+def test_inbox_batches_come_in_order_and_hold_the_publisher_back(two_sessions):
+    a, b = two_sessions
+    inbox = bus.Inbox(a, "rig/t/**", maxsize=16)
+    pub = bus.data_publisher(b, "rig/t/sensor/x", "rig.v1.SampleBlock")
+    assert bus.wait_for_subscribers(pub, 5.0)
+    assert inbox.get_batch(0.05) == []                      # nothing yet: [] after the timeout
+    th = threading.Thread(target=lambda: [pub.put(pb.SampleBlock(channel="x", sequence=i).SerializeToString())
+                                          for i in range(500)])
+    th.start()
+    time.sleep(0.3)
+    assert inbox.qsize() == 16                              # full: the publisher waits
+    seqs = []
+    while len(seqs) < 500:
+        batch = inbox.get_batch(5.0, max_items=7)
+        assert batch and len(batch) <= 7, f"lost after {len(seqs)}"
+        seqs += [pb.SampleBlock.FromString(d).sequence for _k, _s, d, _t in batch]
+    th.join()
+    assert seqs == list(range(500))
+    inbox.close()
+
+
 def test_sessions_keep_large_samples_off_zenohs_shared_memory():
     """Zenoh's shared-memory transport (on by default) carries samples over 3 kB between
     processes as references into a 16 MB pool; with a consumer slower than the publisher
