@@ -17,6 +17,7 @@ log's messages and nothing else (and replaying it again cannot stop a recorder e
 from __future__ import annotations
 
 import errno
+import gc
 import json
 import queue
 import time
@@ -121,6 +122,10 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     tok = bus.token(session, f"rig/{rid}/node/recorder")
     routes: dict[tuple[str, str | None], _Route | None] = {}
     t_quiet = None
+    # the heap of imports out of the collector's way: a full collection walking it held the
+    # GIL for 20-70 ms here, and the receive times are taken under the GIL (bus.Inbox)
+    gc.collect()
+    gc.freeze()
 
     def take(batch: list) -> bool:
         """Write a batch of samples; False when writing failed (the reason is said)."""

@@ -15,6 +15,7 @@ they are (``node = "rig"``); the two are told apart by ``node``.
 
 from __future__ import annotations
 
+import gc
 import json
 import queue
 import sys
@@ -157,6 +158,10 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
             if wait_subscribers_s > 0:
                 bus.wait_for_subscribers(publisher(first.topic, first.schema), wait_subscribers_s)
         status("starting", f"{len(log.paths)} file(s), {log.duration_s:.3f} s")
+        # the heap of imports (numpy, protobuf, zenoh) out of the collector's way: a full
+        # collection walking it took 20-60 ms here, and one came due mid-replay
+        gc.collect()
+        gc.freeze()
         player.start()
         t_start = clock()
         if paused:

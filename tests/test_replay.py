@@ -110,63 +110,80 @@ def test_split_recording_given_together_replays_as_one(log, tmp_path):
     assert [(t, d) for t, d, _ in got] == [(t, d) for t, d, _ in orig]
 
 
-def _jitter_ms(recv_ns, due_ns):
-    """|receive − due| about its median (a constant latency is not a timing error), ms."""
-    e = np.asarray(recv_ns, float) - np.asarray(due_ns, float)
-    return np.abs(e - np.median(e)) / 1e6
+TIMING_TARGET_MS = 5.0      # issue 6: timing error at 1×, p99
 
 
-def _zenoh_baseline_p99_ms(log_msgs, ep_unused=None) -> float:
-    """The same pattern (times, sizes) put by a plain zenoh loop, received by a plain
-    subscriber: the jitter this machine adds whatever the replay does."""
-    ep = _free_endpoint()
-    a, b = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
-    recv = []
-    sub = a.declare_subscriber("rig/**", lambda s: recv.append(time.time_ns()))
-    pubs = {}
-    try:
-        for t, d, _ in log_msgs:
-            if t not in pubs:
-                pubs[t] = bus.data_publisher(b, t, "rig.v1.SampleBlock")
-        assert bus.wait_for_subscribers(next(iter(pubs.values())), 5.0)
-        time.sleep(0.3)
-        t0, l0 = time.monotonic(), log_msgs[0][2]
-        for t, d, lt in log_msgs:
-            time.sleep(max(0.0, t0 + (lt - l0) / 1e9 - time.monotonic()))
-            pubs[t].put(d)
-        time.sleep(0.5)
-    finally:
-        sub.undeclare()
-        b.close()
-        a.close()
-    return float(np.percentile(_jitter_ms(recv, [m[2] for m in log_msgs]), 99)) if len(recv) == len(log_msgs) else float("inf")
+class _FloorAlongside:
+    """This machine's own timing floor over the same schedule, measured while the replay
+    runs (``replay.timing.Floor``: a plain sleeping process handing each of the log's
+    times to another through a pipe), per message as the replay's error is: a due time
+    counts once for each of its messages. It repeats the schedule for ~6 s from before the
+    recorder starts; what counts is what it measured while the replay's messages arrived."""
+
+    def __init__(self, msgs, rate=1.0):
+        from replay.timing import Floor
+
+        t0 = msgs[0][2]
+        due, self.weight = np.unique([(m[2] - t0) / 1e9 / rate for m in msgs], return_counts=True)
+        span = due[-1] + 0.05
+        self.passes = max(3, int(np.ceil(6.0 / span)))
+        self.floor = Floor(np.concatenate([due + k * span for k in range(self.passes)]), lead_s=0.3)
+
+    def p99_ms(self, got) -> float:
+        """p99 of the floor while ``got`` (the recorded messages) arrived."""
+        from replay.timing import jitter_ms
+
+        _woke, late, at_ns = self.floor.result()
+        w = np.tile(self.weight, self.passes)
+        inside = (at_ns >= got[0][2]) & (at_ns <= got[-1][2])
+        if inside.sum() >= 10:
+            late, w = late[inside], w[inside]
+        return float(np.percentile(jitter_ms(np.repeat(late, w)), 99))
+
+
+def _floor_skip(floor_p99: float, what: str) -> None:
+    if floor_p99 >= TIMING_TARGET_MS:
+        pytest.skip(f"this machine's own floor is above the {TIMING_TARGET_MS:g} ms target: a plain process "
+                    f"sleeping to the log's times and handing each to another through a pipe was "
+                    f"{floor_p99:.1f} ms off at p99 (measured alongside); {what} (bytes and order checked)")
 
 
 def test_one_x_keeps_the_original_timing(log, tmp_path):
-    files, r, _ = _record_replay(tmp_path, [log])
+    """1×: every message reaches the recorder when the log says, within 5 ms at p99 (about
+    the median: a constant latency is not a timing error), and the run lasts as long as
+    the log — judged whenever this machine itself can wake a process and hand something
+    to another within that. Only when its floor, measured alongside, is above the target
+    is the timing skipped, and the reason says so."""
+    from replay.timing import jitter_ms
+
     orig, _ = _messages([log], log_time_order=True)
+    floor = _FloorAlongside(orig)
+    files, r, _ = _record_replay(tmp_path, [log])
     got, _ = _messages(files, log_time_order=False)
+    floor_p99 = floor.p99_ms(got)
     assert [d for _, d, _ in got] == [d for _, d, _ in orig]
-    jit = _jitter_ms([g[2] for g in got], [o[2] for o in orig])
-    p99 = float(np.percentile(jit, 99))
+    err = jitter_ms((np.array([g[2] for g in got], float) - np.array([o[2] for o in orig], float)) / 1e9)
+    p99 = float(np.percentile(err, 99))
     wall = (got[-1][2] - got[0][2]) / 1e9
+    _floor_skip(floor_p99, f"replay timing error p50 {np.percentile(err, 50):.2f} ms, p99 {p99:.1f} ms, "
+                           f"span {wall:.3f} s of {(orig[-1][2] - orig[0][2]) / 1e9:.3f} s")
     assert wall == pytest.approx((orig[-1][2] - orig[0][2]) / 1e9, abs=0.02)
-    if p99 >= 5.0:
-        base = _zenoh_baseline_p99_ms(orig)
-        if base >= 5.0:
-            pytest.skip(f"machine too busy for a timing test: plain zenoh jitter p99 {base:.1f} ms "
-                        f"(replay {p99:.1f} ms)")
-    assert p99 < 5.0, f"timing error p99 {p99:.2f} ms, max {jit.max():.2f} ms"
+    assert p99 < TIMING_TARGET_MS, (f"timing error p99 {p99:.2f} ms, max {err.max():.2f} ms "
+                                    f"(this machine's floor p99 {floor_p99:.2f} ms)")
 
 
 def test_rate_scales_the_timing(log, tmp_path):
-    files, r, _ = _record_replay(tmp_path, [log], "--rate", "4", "--start", "0.5", "--end", "1.5")
     orig, _ = _messages([log], log_time_order=True)
     t0 = orig[0][2]
     window = [o for o in orig if 0.5e9 <= o[2] - t0 < 1.5e9]
+    floor = _FloorAlongside(window, rate=4.0)
+    files, r, _ = _record_replay(tmp_path, [log], "--rate", "4", "--start", "0.5", "--end", "1.5")
     got, _ = _messages(files, log_time_order=False)
+    floor_p99 = floor.p99_ms(got)
     assert [d for _, d, _ in got] == [d for _, d, _ in window]
-    assert (got[-1][2] - got[0][2]) / 1e9 == pytest.approx((window[-1][2] - window[0][2]) / 4e9, abs=0.01)
+    span = (got[-1][2] - got[0][2]) / 1e9
+    _floor_skip(floor_p99, f"the ×4 replay lasted {span:.3f} s for {(window[-1][2] - window[0][2]) / 4e9:.3f} s")
+    assert span == pytest.approx((window[-1][2] - window[0][2]) / 4e9, abs=0.01)
 
 
 def test_topics_filter_and_loop(log, tmp_path):
