@@ -2,7 +2,10 @@
 
 Unknowns: the diameters of the Disk 1 span, of the elongated shaft and of its neck to the 3#
 journal, and the 3# Frame local stiffness.
-Targets: forward critical speeds 3405 and 5230 rpm, stator local mode 337.6 Hz at 0 rpm.
+Targets: forward critical speeds 3405 and 5230 rpm, stator local mode 337.6 Hz at 0 rpm, and
+the order of the modes (paper Fig. 14b: near the first critical Disk 2 vibrates more than Disk 1,
+near the second the reverse). Without the last target the fit lands on the mirror solution
+(a 10 mm Disk 1 span whose mode comes first).
 Run ``python -m sim.calibrate`` to reproduce the numbers in the default rig file.
 """
 
@@ -18,6 +21,18 @@ from .model import build_model
 
 TARGET_CRITICALS_RPM = (3405.0, 5230.0)
 TARGET_STATOR_MODE_HZ = 337.6
+# the dominant disk must vibrate at least this much more than the other at its critical
+# (chosen: clearly dominant, reachable together with the two critical speeds)
+MODE_ORDER_MARGIN = (1.5, 1.15)
+
+
+def mode_order(m, crit: list[float] | None = None) -> tuple[float, float]:
+    """Disk 2 / Disk 1 unbalance response at the 1st critical, Disk 1 / Disk 2 at the 2nd."""
+    crit = (list(modal.critical_speeds(m) if crit is None else crit) + [np.nan, np.nan])[:2]
+    if not np.isfinite(crit).all():
+        return 0.0, 0.0
+    _, a = modal.unbalance_response(m, np.array(crit), stations=("disk1", "disk2"))
+    return a["disk2"][0] / a["disk1"][0], a["disk1"][1] / a["disk2"][1]
 
 
 def _apply(cfg: dict, p: np.ndarray) -> dict:
@@ -33,8 +48,12 @@ def residuals(cfg: dict) -> np.ndarray:
     m = build_model(cfg)
     crit = modal.critical_speeds(m)
     crit = (crit + [np.inf, np.inf])[:2]
+    s1, s2 = mode_order(m, crit)
+    # one-sided: zero once the right disk dominates by the margin
+    order = [0.05 * max(0.0, np.log(MODE_ORDER_MARGIN[0] / max(s1, 1e-9))),
+             0.05 * max(0.0, np.log(MODE_ORDER_MARGIN[1] / max(s2, 1e-9)))]
     return np.array([crit[0] / TARGET_CRITICALS_RPM[0] - 1, crit[1] / TARGET_CRITICALS_RPM[1] - 1,
-                     modal.stator_mode(m) / TARGET_STATOR_MODE_HZ - 1])
+                     modal.stator_mode(m) / TARGET_STATOR_MODE_HZ - 1, *order])
 
 
 def calibrate(cfg: dict, verbose: bool = True) -> dict:
@@ -47,7 +66,7 @@ def calibrate(cfg: dict, verbose: bool = True) -> dict:
             print("  x =", np.round(p0 * x, 7), "residual =", np.round(r, 5), flush=True)
         return r
 
-    sol = least_squares(fun, np.ones(4), diff_step=2e-3, xtol=1e-6, ftol=1e-6)
+    sol = least_squares(fun, np.ones(4), bounds=([0.7] * 4, [1.4] * 4), diff_step=2e-3, xtol=1e-6, ftol=1e-6)
     return _apply(cfg, p0 * sol.x)
 
 

@@ -262,8 +262,9 @@ class Rub(Fault):
     steel, dry), ``damping_n_s_m`` d. The drag torque is taken by the drive (the speed is
     prescribed). Partial rub clips the orbit once per turn: harmonics of 1X, and
     sub-harmonics where the rub stiffens a mode near a fraction of speed (measured with the
-    defaults on Disk 2: at 6600 rpm, about twice the first critical, a ½X line of 7 % of 1X;
-    at 7000 rpm a line at 52 Hz, the first mode, larger than 1X; at 5600 rpm none).
+    defaults on Disk 2: at 7800 rpm, twice the first forward mode there (65 Hz), a ½X line
+    larger than 1X; at 6000–7000 rpm a sub-synchronous line at the first mode, 63–71 Hz,
+    not locked to ½X).
 
     The seal's centre sits ``offset_m`` from the disk's rest position toward
     ``offset_angle_deg`` (a distorted casing, a thermal bow): the rub is partial, once per

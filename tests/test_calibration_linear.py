@@ -33,6 +33,15 @@ def test_unbalance_response_peaks_near_3430_and_5210(model):
     assert peaks[1] == pytest.approx(5210, rel=0.03)
 
 
+def test_disk2_leads_the_first_critical_disk1_the_second(model):
+    """Paper Fig. 14b: near the first critical Disk 2 vibrates more than Disk 1, near the
+    second the reverse (the fit has a mirror solution with the modes swapped)."""
+    from sim.calibrate import mode_order
+    disk2_over_disk1_at_1st, disk1_over_disk2_at_2nd = mode_order(model)
+    assert disk2_over_disk1_at_1st > 1.3
+    assert disk1_over_disk2_at_2nd > 1.1
+
+
 def test_stator_local_mode_337_6_and_speed_independent(model):
     f0 = modal.stator_mode(model, 0.0)
     assert f0 == pytest.approx(337.6, rel=0.01)

@@ -50,22 +50,24 @@ def test_the_contact_makes_the_line(at_5600, zero_clearance_5600):
     assert at_5600["frame3"]["amp_f_m"] > 50 * zero_clearance_5600["frame3"]["amp_f_m"]
 
 
-def test_frame3_stiffness_scale_121_moves_f_m_up_10_percent(at_5600):
-    r = nonlinear_ratios(load_config(sets=["stator.frame3.stiffness_scale=1.21"]), 5600.0,
-                         stations=("frame3",), f_m_band=(300.0, 420.0))
-    assert r["frame3"]["f_m_hz"] / at_5600["frame3"]["f_m_hz"] == pytest.approx(1.10, abs=0.02)
+def test_frame3_stiffness_scale_121_moves_f_m_up_10_percent():
+    # 4 s records, the same wide band for both: the peak of a chaotic response wanders by
+    # ±1.5 % in a 2 s record, enough to blur a 10 % shift
+    def f_m(sets):
+        r = nonlinear_ratios(load_config(sets=sets), 5600.0, duration=4.0, stations=("frame3",),
+                             f_m_band=(300.0, 420.0))
+        return r["frame3"]["f_m_hz"]
+    ratio = f_m(["stator.frame3.stiffness_scale=1.21"]) / f_m([])
+    assert ratio == pytest.approx(1.10, abs=0.02)
 
 
-@pytest.mark.xfail(strict=True, reason="measured 75 % at support3 (32–75 % with settle 1.0/1.3 s, "
-                   "fs 25.6/30.7 kHz): with the light static load the journal rattles on the "
-                   "roller-pass polygon at every speed (see README, calibration)")
 def test_subcritical_2500_f_m_below_10_percent_at_support3():
     r = nonlinear_ratios(load_config(), 2500.0, stations=("support3",))
     assert r["support3"]["ratio_f_m"] < 0.10
 
 
-@pytest.mark.xfail(strict=True, reason="measured disk1 0.1 %, disk2 0.3 %, support3 26 %, sidebands "
-                   "21 %/13 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %")
+@pytest.mark.xfail(strict=True, reason="measured disk1 0.1 %, disk2 0.8 %, support3 11 %, sidebands "
+                   "8.5 %/8.4 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     for s, paper in PAPER_RATIOS_5600.items():
         assert 0.5 < at_5600[s]["ratio_f_m"] / paper < 2.0, s

@@ -70,9 +70,10 @@ def test_misalignment_raises_2x():
 
 
 def test_rub_gives_harmonics_and_a_half_order_subharmonic():
-    """6600 rpm, near twice the first critical (3405 rpm): the partial rub of Disk 2 on an
-    offset seal clips the orbit once per turn (2X, 3X) and locks a ½X subharmonic."""
-    rpm = 6600.0
+    """7800 rpm, twice the first forward mode at that speed (65 Hz, stiffened by Disk 2's
+    gyroscopic moment): the partial rub of Disk 2 on an offset seal clips the orbit once per
+    turn (2X, 3X) and locks a ½X subharmonic."""
+    rpm = 7800.0
     fr = rpm / 60.0
     healthy = _run([], rpm, duration=1.5)
     rub = _run([F.Rub(station="disk2")], rpm, duration=1.5)
