@@ -204,7 +204,13 @@ def fm_margin(x, fs: float, f_r, angle_rad, params: DetectParams
     enbw = dsp.enbw_bins(params.window, len(fr.xw))
     t_line = detect.threshold(int(sel.sum()), params.pfa, params.floor_bins, enbw)
     t_sb = detect.threshold(3, params.pfa_sideband, params.floor_bins, enbw)
-    i = int(np.nonzero(sel)[0][np.argmax(fr.snr[sel])])
+    # the strongest unlocked local maximum that is not window leakage of a stronger line (a
+    # skirt bin of a strong 2X is no evidence of a line; the main path rejects it too)
+    peak = np.zeros(len(fr.amp), bool)
+    peak[1:-1] = (fr.amp[1:-1] >= fr.amp[:-2]) & (fr.amp[1:-1] >= fr.amp[2:])
+    idx = np.nonzero(sel & peak)[0] if (sel & peak).any() else np.nonzero(sel)[0]
+    ranked = idx[np.argsort(fr.snr[idx])[::-1]][:64]
+    i = next((int(j) for j in ranked if not detect._leakage(fr, int(j))), int(ranked[-1]))
     f_c = float(i * fr.df)
     amp_1x = abs(detect._vectors(fr)[0])
     sbs = detect._sidebands(fr, f_c, (-1, 1), amp_1x)

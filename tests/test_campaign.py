@@ -131,3 +131,21 @@ def test_dask_backend_on_a_local_cluster(spec_file, tmp_path):
                            scheduler=cluster.scheduler_address, log=lambda m: None)
     local = run_campaign(load_spec(spec_file), cfg, tmp_path / "l", workers=1, log=lambda m: None)
     assert doc["detectors"] == local["detectors"]                      # same runs, same scores
+
+
+@pytest.mark.slow
+def test_clearance_fault_auc_at_least_0_95(tmp_path):
+    """Issue target: the built-in f_M sideband rule separates the documented clearance fault
+    from healthy runs with AUC ≥ 0.95 at the default noise. The shipped campaign with 20 + 20
+    of its 40 + 40 runs (same draws; ≈ 30 s on 2 cores); README reports all 80."""
+    import dataclasses
+
+    spec = load_spec(ROOT / "examples/campaigns/clearance_roc.toml")
+    spec = dataclasses.replace(spec, classes=[dataclasses.replace(c, runs=20) for c in spec.classes])
+    doc = run_campaign(spec, load_config(), tmp_path / "roc", workers=2, log=lambda m: None)
+    assert doc["errors"] == 0
+    s = doc["detectors"]["fm_sideband"]["clearance 0.2 mm"]
+    assert s["n_pos"] == 20 and s["n_neg"] == 20
+    assert s["auc"] >= 0.95
+    line = doc["detectors"]["fm_line"]["clearance 0.2 mm"]
+    assert line["auc"] >= 0.95 and line["freq_error_hz"]["median"] < 10.0   # the 3# Frame line
