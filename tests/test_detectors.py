@@ -77,3 +77,20 @@ def test_resolve_names_and_checks():
     with pytest.raises(ValueError, match="not a Detection"):
         run_detector(lambda data: [1.0], None, {})
     assert run_detector(lambda data, k=1: [Detection(1.0, k)], None, {"k": 2})[0].score == 2
+
+
+def test_fm_margin_without_a_line_does_not_score_a_skirt_of_2x():
+    """Speed-locked content only (a strong 1X and an off-bin 2X over a weak noise floor): no
+    line clears the threshold, and the fallback's stand-in for f_M must not be a bin in the
+    skirt of 2X just outside its locked zone (that scored healthy runs +25–42 dB)."""
+    from rig.detect import DetectParams
+    from rig.detectors import fm_margin
+
+    fs, n, f_r = 25600.0, 25600, 95.7075          # 1 s window; 2X = 191.4 Hz, 0.4 bin off
+    t = np.arange(n) / fs
+    rng = np.random.default_rng(1)
+    x = np.sin(2 * np.pi * f_r * t) + 0.05 * np.sin(2 * np.pi * 2 * f_r * t + 0.3) + 1e-6 * rng.standard_normal(n)
+    m_line, _, f, det = fm_margin(x, fs, f_r, 2 * np.pi * f_r * t, DetectParams(band_hz=(100.0, 1000.0)))
+    assert not det
+    assert m_line < 0.0, (m_line, f)
+    assert abs(f - 2 * f_r) > 5.0
