@@ -87,11 +87,40 @@ def _factor(h, M, K, D, P, Fg, By, Bz):
 
 
 @njit(cache=True, fastmath=True)
+def _solve4(A, b, out):
+    """out = A⁻¹ b for a 4×4 A (Gaussian elimination, partial pivoting; A and b are
+    overwritten): the bearing's Newton system, without LAPACK's call overhead."""
+    n = 4
+    for c in range(n):
+        p = c
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > abs(A[p, c]):
+                p = i
+        if p != c:
+            for k in range(n):
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+            b[c], b[p] = b[p], b[c]
+        inv = 1.0 / A[c, c]
+        for i in range(c + 1, n):
+            m = A[i, c] * inv
+            if m != 0.0:
+                for k in range(c, n):
+                    A[i, k] -= m * A[c, k]
+                b[i] -= m * b[c]
+    for i in range(n - 1, -1, -1):
+        acc = b[i]
+        for k in range(i + 1, n):
+            acc -= A[i, k] * out[k]
+        out[i] = acc / A[i, i]
+
+
+@njit(cache=True, fastmath=True)
 def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
           Br, rub, defect, qn, vn, an, f, J, F, R):
     """One Newmark step of length h to time t1, with the CRB law if ``use_crb`` (else the
     bearing is open) and the rub contact when ``rub[0]`` > 0 (:func:`_rub_load`).
+    ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch.
     Returns (g, newton iterations, θ, rub contact 0/1); g = −1 when the law is off."""
     n = q.shape[0]
     a0 = 1.0 / (BETA * h * h)
@@ -119,18 +148,29 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     for i in range(4):
         f[i] = 0.0
     if use_crb:
-        xlin = P @ qn
-        x = xlin.copy()
-        rel = np.zeros(4)
-        xd = np.zeros(4)
-        x0 = P @ q
+        # scratch rows of J below its 4×4 Jacobian (no allocation in the hot loop)
+        A = J[4:8]
+        xlin, x, rel, xd, x0, xv0, xa0, dx, r = J[8], J[9], J[10], J[11], J[12], J[13], J[14], J[15], J[16]
         # Newmark: ẋ₁ = a₁(x₁ − x₀) − a₄ẋ₀ − a₅ẍ₀, linear in x₁
-        xv0 = P @ v
-        xa0 = P @ a
+        for i in range(4):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for k in range(n):
+                s0 += P[i, k] * qn[k]
+                s1 += P[i, k] * q[k]
+                s2 += P[i, k] * v[k]
+                s3 += P[i, k] * a[k]
+            xlin[i] = s0
+            x[i] = s0
+            x0[i] = s1
+            xv0[i] = s2
+            xa0[i] = s3
+            dx[i] = 0.0
         c_eff = _c_eff(w, clearance, cage_ratio, centr)
         cage = cage0 + cage_ratio * th
         lam = 1.0
-        dx = np.zeros(4)
         # Newton on r(x) = x − x_lin − W f(x) with backtracking on |r|; once a step is
         # below tolerance the loop evaluates f at the final x and stops
         rnorm = 0.0
@@ -144,8 +184,14 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
             g = _crb(rel, xd, damp, a1, cage, c_eff, nroll, xk, h2, kslice, defect, f, J)
             if converged:
                 break
-            r = x - xlin - W @ f
-            rn = np.max(np.abs(r))
+            rn = 0.0
+            for i in range(4):
+                acc = x[i] - xlin[i]
+                for k in range(4):
+                    acc -= W[i, k] * f[k]
+                r[i] = acc
+                if abs(acc) > rn:
+                    rn = abs(acc)
             if it == 0:
                 if g <= 0.0:
                     break
@@ -160,11 +206,18 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
             rnorm = rn
             if rn < 1e-14:
                 break
-            A = np.eye(4) - W @ J
-            dx = np.linalg.solve(A, r)
+            for i in range(4):
+                for k in range(4):
+                    acc = -W[i, 0] * J[0, k] - W[i, 1] * J[1, k] - W[i, 2] * J[2, k] - W[i, 3] * J[3, k]
+                    A[i, k] = acc + (1.0 if i == k else 0.0)
+            _solve4(A, r, dx)
             lam = 1.0
-            x -= dx
-            converged = np.max(np.abs(dx)) < 1e-14
+            step = 0.0
+            for i in range(4):
+                x[i] -= dx[i]
+                if abs(dx[i]) > step:
+                    step = abs(dx[i])
+            converged = step < 1e-14
         for i in range(n):
             acc = 0.0
             for k in range(4):
@@ -288,7 +341,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     v1 = np.zeros(n)
     acc1 = np.zeros(n)
     f = np.zeros(4)
-    J = np.zeros((4, 4))
+    J = np.zeros((17, 4))   # the CRB's 4×4 Jacobian, then _step's scratch
     F = np.zeros(n)
     R = np.zeros(n)
     # initial acceleration: M a = F − D v − K q + Pᵀ f
