@@ -91,14 +91,17 @@ PAPER_SIDEBANDS_SUPPORT3_5600 = (0.522, 0.597)   # f_M − f_r, f_M + f_r relati
 def line_ratios(x: np.ndarray, fs: float, rpm: float, *, f_m_band=(327.0, 348.0),
                 cage_ratio: float | None = None, rollers: int = 14) -> dict:
     """1X amplitude and the f_M line (largest peak in ``f_m_band``, Hz) with its sidebands
-    f_M ± f_r, from a Hann-windowed amplitude spectrum of a steady-speed record (peak units).
+    f_M ± f_r, from a Hann-windowed amplitude spectrum of a steady-speed record (peak units);
+    ``x`` of shape (records, n): the power-averaged spectrum of consecutive records (a chaotic
+    response's bins scatter like noise: one record's sideband reads ±5 dB).
     Bins within 1.5 Hz of an order n·f_r are not taken as f_M, nor (with ``cage_ratio``)
     bins within 1.5 Hz of a roller-pass combination m·f_r + n·Z·f_c (|m| ≤ 12, |n| ≤ 3):
     those lines are locked to speed, f_M is not."""
-    x = np.asarray(x, float) - np.mean(x)
-    n = len(x)
+    x = np.atleast_2d(np.asarray(x, float))
+    x = x - x.mean(axis=1, keepdims=True)
+    n = x.shape[1]
     w = np.hanning(n)
-    X = np.abs(np.fft.rfft(x * w)) * 2.0 / w.sum()
+    X = np.sqrt(np.mean(np.abs(np.fft.rfft(x * w, axis=1)) ** 2, axis=0)) * 2.0 / w.sum()
     f = np.fft.rfftfreq(n, 1.0 / fs)
     fr = rpm / 60.0
 
@@ -126,22 +129,29 @@ def line_ratios(x: np.ndarray, fs: float, rpm: float, *, f_m_band=(327.0, 348.0)
 
 def nonlinear_ratios(cfg: dict, rpm: float, *, duration: float = 2.0, settle: float = 1.0,
                      stations=("disk1", "disk2", "support3", "frame3"), axis: str = "y",
-                     f_m_band=(327.0, 348.0)) -> dict:
-    """Steady run at ``rpm`` and the f_M line ratios at each station (paper Fig. 18)."""
+                     f_m_band=(327.0, 348.0), records: int = 1) -> dict:
+    """Steady run at ``rpm`` and the f_M line ratios at each station (paper Fig. 18), from
+    ``records`` consecutive records of ``duration`` s (power-averaged spectra)."""
     from .simulate import Profile, Simulator
 
     sim = Simulator(cfg)
-    res = sim.run(Profile.constant(rpm, duration), settle=settle)
+    res = sim.run(Profile.constant(rpm, duration * records), settle=settle)
     out = result_ratios(sim, res, rpm, float(cfg["sim"]["fs"]), stations=stations, axis=axis,
-                        f_m_band=f_m_band)
+                        f_m_band=f_m_band, records=records)
     out["contact_fraction"] = float(res.contact.mean())
     return out
 
 
 def result_ratios(sim, res, rpm: float, fs: float, *, stations=("disk1", "disk2", "support3", "frame3"),
-                  axis: str = "y", f_m_band=(327.0, 348.0)) -> dict:
-    """``line_ratios`` of each station of a steady run, skipping that rig's roller-pass lines."""
+                  axis: str = "y", f_m_band=(327.0, 348.0), records: int = 1) -> dict:
+    """``line_ratios`` of each station of a steady run (split into ``records`` equal
+    records), skipping that rig's roller-pass lines."""
     crb = sim.model.crb
     kw = {"cage_ratio": crb.cage_ratio, "rollers": crb.rollers} if crb is not None else {}
-    return {s: line_ratios(res.y[f"{s}_{axis}"], fs, rpm, f_m_band=f_m_band, **kw)
-            for s in stations if f"{s}_{axis}" in res.y}
+    out = {}
+    for s in stations:
+        if f"{s}_{axis}" in res.y:
+            y = res.y[f"{s}_{axis}"]
+            m = len(y) // records
+            out[s] = line_ratios(y[: m * records].reshape(records, m), fs, rpm, f_m_band=f_m_band, **kw)
+    return out

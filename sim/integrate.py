@@ -289,6 +289,25 @@ def _event_g(x, xoff, cage, c_eff, nroll, xk, h2, kslice, defect, f, J):
 
 
 @njit(cache=True)
+def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio, clearance, centr,
+               nroll, xk, h2, kslice, defect, f, J, xs, zero4):
+    """The event function at the fraction sm of a trial step, on the cubic Hermite
+    interpolant of the bearing coordinates (xs, zero4: scratch)."""
+    s2 = sm * sm
+    s3 = s2 * sm
+    h00 = 2 * s3 - 3 * s2 + 1
+    h10 = s3 - 2 * s2 + sm
+    h01 = -2 * s3 + 3 * s2
+    h11 = s3 - s2
+    for i in range(4):
+        xs[i] = h00 * x0[i] + h10 * h * xd0[i] + h01 * x1[i] + h11 * h * xd1[i] - xoff[i]
+        zero4[i] = 0.0
+    ws, _, ths = _speed(t + sm * h, tk, wk, thk)
+    return _crb(xs, zero4, 0.0, 0.0, cage0 + cage_ratio * ths, _c_eff(ws, clearance, cage_ratio, centr),
+                nroll, xk, h2, kslice, defect, f, J)
+
+
+@njit(cache=True)
 def _g_at(qv, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
           defect, f, J):
     w, _, th = _speed(t, tk, wk, thk)
@@ -342,6 +361,8 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     acc1 = np.zeros(n)
     f = np.zeros(4)
     J = np.zeros((17, 4))   # the CRB's 4×4 Jacobian, then _step's scratch
+    xs4 = np.zeros(4)
+    zero4 = np.zeros(4)
     F = np.zeros(n)
     R = np.zeros(n)
     # initial acceleration: M a = F − D v − K q + Pᵀ f
@@ -396,22 +417,34 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                 xd0 = P @ v
                 x1 = P @ qn
                 xd1 = P @ vn
+                # Illinois (regula falsi with halving) on g(s), bracketed by the step's ends;
+                # the same bracket test as bisection, in 5–10 evaluations instead of 30
                 lo = 0.0
                 hi = 1.0
-                for _ in range(50):
-                    sm = 0.5 * (lo + hi)
-                    h00 = 2 * sm**3 - 3 * sm**2 + 1
-                    h10 = sm**3 - 2 * sm**2 + sm
-                    h01 = -2 * sm**3 + 3 * sm**2
-                    h11 = sm**3 - sm**2
-                    xs = h00 * x0 + h10 * h * xd0 + h01 * x1 + h11 * h * xd1
-                    ws, _, ths = _speed(t + sm * h, tk, wk, thk)
-                    gs = _event_g(xs, xoff, cage0 + cage_ratio * ths, _c_eff(ws, clearance, cage_ratio, centr),
-                                  nroll, xk, h2, kslice, defect, f, J)
+                glo = g_prev
+                ghi = g
+                side = 0
+                for _ in range(60):
+                    if (glo > 0.0) == in0 and (ghi > 0.0) != in0 and ghi != glo:
+                        sm = (lo * ghi - hi * glo) / (ghi - glo)
+                        if not (lo < sm < hi):
+                            sm = 0.5 * (lo + hi)
+                    else:
+                        sm = 0.5 * (lo + hi)
+                    gs = _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
+                                    clearance, centr, nroll, xk, h2, kslice, defect, f, J, xs4, zero4)
                     if (gs > 0.0) == in0:
                         lo = sm
+                        glo = gs
+                        if side == -1:
+                            ghi *= 0.5
+                        side = -1
                     else:
                         hi = sm
+                        ghi = gs
+                        if side == 1:
+                            glo *= 0.5
+                        side = 1
                     if hi - lo < 1e-9:
                         break
                 tau = 0.5 * (lo + hi) * h
