@@ -26,6 +26,11 @@ class BusError(ValueError):
     """A zenoh configuration or connection problem, one line."""
 
 
+def _why(e: Exception) -> str:
+    """The first line of a zenoh error, without its Rust source path."""
+    return str(e).splitlines()[0].split(" at /")[0].strip() if str(e) else type(e).__name__
+
+
 def _base_config() -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
@@ -42,7 +47,7 @@ def load_zenoh_config(path: str | Path) -> zenoh.Config:
     try:
         return zenoh.Config.from_json5(text)
     except Exception as e:  # zenoh raises ZError with a multi-line message
-        raise BusError(f"zenoh config '{path}': {str(e).splitlines()[0]}") from None
+        raise BusError(f"zenoh config '{path}': {_why(e)}") from None
 
 
 def open_session(zenoh_config: str | Path | None = None, *,
@@ -52,7 +57,7 @@ def open_session(zenoh_config: str | Path | None = None, *,
         try:
             return zenoh.open(load_zenoh_config(zenoh_config))
         except zenoh.ZError as e:
-            raise BusError(f"zenoh config '{zenoh_config}': {str(e).splitlines()[0]}") from None
+            raise BusError(f"zenoh config '{zenoh_config}': {_why(e)}") from None
     endpoint = endpoint or DEFAULT_ENDPOINT
     c = _base_config()
     c.insert_json5("listen/endpoints", json.dumps([endpoint]))
@@ -66,7 +71,7 @@ def open_session(zenoh_config: str | Path | None = None, *,
     try:
         return zenoh.open(c)
     except zenoh.ZError as e:
-        raise BusError(f"zenoh: cannot open a session on {endpoint}: {str(e).splitlines()[0]}") from None
+        raise BusError(f"zenoh: cannot open a session on {endpoint}: {_why(e)}") from None
 
 
 def _any_port(endpoint: str) -> str:
@@ -103,7 +108,7 @@ def key_filter(key_expr: str) -> Callable[[str], bool]:
     try:
         ke = zenoh.KeyExpr(key_expr)
     except zenoh.ZError as e:
-        why = str(e).splitlines()[0].split(" at /")[0]     # no Rust source path for users
+        why = _why(e)
         raise ValueError(f"input: '{key_expr}' is not a zenoh key expression ({why})") from None
 
     def keep(key: str) -> bool:

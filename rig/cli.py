@@ -30,6 +30,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         if str(e).startswith("input:"):
             return _error(str(e)[len("input:"):].strip())
+        bus = sys.modules.get("rig.bus")            # imported only by the nodes that use zenoh
+        if bus is not None and isinstance(e, bus.BusError):
+            return _error(str(e))
         return _internal(e)
     except OSError as e:
         where = f": '{e.filename}'" if e.filename else ""

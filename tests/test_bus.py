@@ -146,3 +146,18 @@ def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
     sub.undeclare()
     for s in (b, a, router):
         s.close()
+
+
+def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = tmp_path / "client.json5"
+    cfg.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{_free_endpoint()}"] }} }}')
+    r = subprocess.run([sys.executable, "-m", "rig", "record", "--out", str(tmp_path / "r.mcap"),
+                        "--zenoh-config", str(cfg)], cwd=Path(__file__).resolve().parents[1],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith(f"rig: error: zenoh config '{cfg}': Unable to connect"), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and " at /" not in r.stderr and "Traceback" not in r.stderr
