@@ -6,6 +6,11 @@ listener on loopback too, so nodes started in any order on one machine find each
 and nothing is reachable from outside. ``--zenoh-config FILE`` (JSON5) replaces all of it.
 Data publishers are reliable with congestion control BLOCK: the default (DROP) would lose
 samples under load without a word.
+
+Reconnection: zenoh retries a lost link to its ``connect`` endpoints forever (client and
+peer alike); ``RECONNECT_RETRY`` makes it retry quickly, also in a user's file that sets
+no ``connect/retry``. Samples published while a node is cut off go nowhere: the sequence
+numbers show the gap to every subscriber.
 """
 
 from __future__ import annotations
@@ -20,6 +25,10 @@ from pathlib import Path
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# zenoh's own default waits 1 s, then 2 s, then every 4 s between attempts: a router back
+# after 5 s of outage is joined up to 4 s later. Ours: 0.1 s, 0.2 s, then every 0.5 s, so a
+# node is back within 0.5 s of the router (a refused loopback connect every 0.5 s is cheap).
+RECONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
 
 class BusError(ValueError):
@@ -35,6 +44,13 @@ def _base_config() -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
+    return _with_retry(c)
+
+
+def _with_retry(c: zenoh.Config) -> zenoh.Config:
+    """``c`` with our reconnect period, unless it sets its own ``connect/retry``."""
+    if json.loads(c.get_json("connect/retry")) is None:
+        c.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     return c
 
 
@@ -45,7 +61,7 @@ def load_zenoh_config(path: str | Path) -> zenoh.Config:
     except OSError as e:
         raise BusError(f"zenoh config '{path}': {e.strerror}") from None
     try:
-        return zenoh.Config.from_json5(text)
+        return _with_retry(zenoh.Config.from_json5(text))
     except Exception as e:  # zenoh raises ZError with a multi-line message
         raise BusError(f"zenoh config '{path}': {_why(e)}") from None
 

@@ -148,6 +148,18 @@ def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
         s.close()
 
 
+def test_reconnect_retry_is_ours_unless_the_file_sets_one(tmp_path):
+    import json
+
+    plain = tmp_path / "client.json5"
+    plain.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"] } }')
+    assert json.loads(bus.load_zenoh_config(plain).get_json("connect/retry")) == bus.RECONNECT_RETRY
+    own = tmp_path / "own.json5"
+    own.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"], retry: { period_max_ms: 9000 } } }')
+    assert json.loads(bus.load_zenoh_config(own).get_json("connect/retry"))["period_max_ms"] == 9000
+    assert json.loads(bus._base_config().get_json("connect/retry")) == bus.RECONNECT_RETRY
+
+
 def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):
     import subprocess
     import sys
