@@ -6,6 +6,9 @@ file's metadata records, writes every message with MCAP's fields as they are mea
 finishes the file when asked (SIGINT/SIGTERM), when the publishers it saw report
 ``finished``, or when they vanish from the network (liveliness) — and says which.
 
+A gap is reported per topic in messages (blocks) and, for sample blocks, in samples, from
+the sequence numbers and the blocks' sample times.
+
 Publishers are the nodes ``rig`` and ``replay`` (liveliness ``rig/<id>/node/<node>``);
 each is done when a ``RigStatus`` from that node (its ``node`` field) says ``finished``.
 A replay republishes the recorded rig's own status, "finished" included: that one is
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import queue
 import time
 from dataclasses import dataclass, field
@@ -29,23 +33,44 @@ from .snapshot import SnapshotRecorder, alarm_reason
 from .writer import LogWriter
 
 
+def samples_between(prev: tuple[int, int, float], t0_ns: int) -> int:
+    """Samples missing between a block ``prev`` = (t0_ns, samples, sample_rate_hz) and the
+    next one received, which starts at ``t0_ns``: the rig's sample times are exact
+    (``t0 + i / fs``), so the count is exact too (0 when the blocks follow on)."""
+    t0_prev, n_prev, fs = prev
+    n = (t0_ns - t0_prev) * fs / 1e9
+    return max(0, round(n) - n_prev) if math.isfinite(n) else 0   # a bad block's rate: no count
+
+
 class SequenceTracker:
     """Per-topic sequence continuity: counts samples missing between received ones."""
 
     def __init__(self):
         self.last: dict[str, int] = {}
         self.missing: dict[str, int] = {}
+        self.missing_samples: dict[str, int] = {}   # sample blocks: samples in the missing blocks
+        self.gap_samples = 0                         # of the last gap that observe() found
+        self._block: dict[str, tuple[int, int, float]] = {}
 
-    def observe(self, topic: str, seq: int) -> int:
+    def observe(self, topic: str, seq: int, block: tuple[int, int, float] | None = None) -> int:
         """Record ``seq`` on ``topic``; return how many were skipped before it (0 normally).
-        A sequence that restarts below the last one (a publisher restarted) counts no gap."""
+        A sequence that restarts below the last one (a publisher restarted) counts no gap.
+        ``block`` = (t0_ns, samples, sample_rate_hz) of a sample block: a gap's samples are
+        counted too (``gap_samples``, ``missing_samples``)."""
         prev = self.last.get(topic)
+        prev_block = self._block.pop(topic, None)
         self.last[topic] = seq
+        if block is not None:
+            self._block[topic] = block
+        self.gap_samples = 0
         if prev is None or seq <= prev:
             return 0
         gap = seq - prev - 1
         if gap:
             self.missing[topic] = self.missing.get(topic, 0) + gap
+            if block is not None and prev_block is not None:
+                self.gap_samples = samples_between(prev_block, block[0])
+                self.missing_samples[topic] = self.missing_samples.get(topic, 0) + self.gap_samples
         return gap
 
     @property
@@ -61,7 +86,8 @@ class RecordSummary:
     skipped: int = 0                  # samples that were not our messages (counted, not written)
     replay_status: int = 0            # status of a replay node (seen, not written)
     snapshots: list[Path] = field(default_factory=list)
-    missing: dict[str, int] = field(default_factory=dict)
+    missing: dict[str, int] = field(default_factory=dict)          # blocks/messages, per topic
+    missing_samples: dict[str, int] = field(default_factory=dict)  # samples, per sensor topic
     reason: str = ""
 
 
@@ -166,9 +192,11 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                         if w is not None:
                             w.add_metadata(*record_)
             publish_ns, seq = wire.stamp(msg)
-            gap = tracker.observe(key, seq)
+            block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if isinstance(msg, wire.pb.SampleBlock) else None
+            gap = tracker.observe(key, seq, block)
             if gap:
-                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}")
+                samples = f" ({tracker.gap_samples} samples)" if block else ""
+                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}{samples}")
             if writer is not None:
                 try:
                     writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
@@ -197,6 +225,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             sub.undeclare()
         tok.undeclare()
     summary.missing = dict(tracker.missing)
+    summary.missing_samples = dict(tracker.missing_samples)
     return summary
 
 

@@ -177,8 +177,9 @@ def record(cfg: dict, *, out: Path, key_expr: str, zenoh_config: str | None,
     missing = sum(s.missing.values())
     files = ", ".join(str(f) for f in s.files) or "no continuous file"
     snaps = f"; {len(s.snapshots)} snapshot file(s)" if snapshots else ""
+    samples = f" ({sum(s.missing_samples.values())} samples)" if s.missing_samples else ""
     print(f"record: {s.messages} messages ({s.bytes / 1e6:.1f} MB) in {files}{snaps}; {missing} missing by "
-          f"sequence, {s.skipped} foreign samples skipped; finished: {s.reason}", file=sys.stderr)
+          f"sequence{samples}, {s.skipped} foreign samples skipped; finished: {s.reason}", file=sys.stderr)
     return 1 if s.reason.startswith(("disk full", "write failed")) else 0
 
 

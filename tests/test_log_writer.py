@@ -99,3 +99,21 @@ def test_a_writer_that_must_not_overwrite_continues_beside_an_old_file(tmp_path)
     assert p.read_bytes() == b"the crashed run's file"              # untouched
     assert files[0] == split_name(p, 1) and len(files) > 1
     assert len(set(files)) == len(files) and p not in files
+
+
+def test_sequence_tracker_counts_the_samples_of_missing_blocks():
+    from replay.recorder import samples_between
+
+    fs, n = 25600.0, 1024
+    t0 = [10**18 + round(i * n / fs * 1e9) for i in range(10)]       # the rig's exact sample times
+    assert samples_between((t0[3], n, fs), t0[4]) == 0               # blocks that follow on
+    assert samples_between((t0[3], n, fs), t0[8]) == 4 * n
+    assert samples_between((t0[3], n, float("nan")), t0[8]) == 0     # a bad rate counts nothing
+    t = SequenceTracker()
+    for q in (0, 1, 2, 7, 8):
+        t.observe("s", q, (t0[q], n, fs))
+    assert t.missing == {"s": 4} and t.missing_samples == {"s": 4 * n}
+    assert t.observe("s", 9, (t0[9], n, fs)) == 0 and t.gap_samples == 0
+    t.observe("k", 0)
+    t.observe("k", 5)                                                # not a sample block: blocks only
+    assert t.missing["k"] == 4 and "k" not in t.missing_samples
