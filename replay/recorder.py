@@ -6,8 +6,11 @@ file's metadata records, writes every message with MCAP's fields as they are mea
 finishes the file when asked (SIGINT/SIGTERM), when the publishers it saw report
 ``finished``, or when they vanish from the network (liveliness) — and says which.
 
-A gap is reported per topic in messages (blocks) and, for sample blocks, in samples, from
-the sequence numbers and the blocks' sample times.
+A publisher's token also vanishes when its link drops, or the recorder's, or the router
+restarts: the recorder keeps its file open while cut off itself and gives vanished
+publishers ``rig.bus.REJOIN_S`` to reappear before it says they left (``bus.Uplink``).
+The blocks lost meanwhile are reported per topic, in messages and (sample blocks)
+samples, from the sequence numbers and sample times.
 
 Publishers are the nodes ``rig`` and ``replay`` (liveliness ``rig/<id>/node/<node>``);
 each is done when a ``RigStatus`` from that node (its ``node`` field) says ``finished``.
@@ -88,6 +91,7 @@ class RecordSummary:
     snapshots: list[Path] = field(default_factory=list)
     missing: dict[str, int] = field(default_factory=dict)          # blocks/messages, per topic
     missing_samples: dict[str, int] = field(default_factory=dict)  # samples, per sensor topic
+    outages: list[float] = field(default_factory=list)             # seconds cut off from the router
     reason: str = ""
 
 
@@ -144,18 +148,25 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     listeners = [bus.listen(session, f"{rig_keys}/control/snapshot", on_control),
                  bus.listen(session, f"{rig_keys}/diag/**", on_diag)] if snap else []
     tok = bus.token(session, f"rig/{rid}/node/recorder")
+    uplink = bus.Uplink()
     t_quiet = None
     try:
         while True:
             while snap is not None and not triggers.empty():
                 snap.trigger(*triggers.get_nowait())
             item = inbox.get(0.1)
+            now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
+            change = uplink.update(bus.routers(session), now)
+            if change == "lost":
+                log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
+            elif change == "back":
+                log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
             if item is None:
                 if writer is not None:
                     writer.tick()
                 if snap is not None:
                     snap.poll(time.time_ns())
-                gone = publishers and not any(publishers.values())
+                gone = uplink.left(list(publishers.values()), now)
                 done = bool(publishers) and all(_node_of(k) in finished for k in publishers)
                 if stop.is_set() or gone or done:
                     # drain what is still in flight, then finish
@@ -226,6 +237,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
         tok.undeclare()
     summary.missing = dict(tracker.missing)
     summary.missing_samples = dict(tracker.missing_samples)
+    summary.outages = list(uplink.outages)
     return summary
 
 

@@ -10,16 +10,18 @@ samples under load without a word.
 Reconnection: zenoh retries a lost link to its ``connect`` endpoints forever (client and
 peer alike); ``RECONNECT_RETRY`` makes it retry quickly, also in a user's file that sets
 no ``connect/retry``. Samples published while a node is cut off go nowhere: the sequence
-numbers show the gap to every subscriber.
+numbers show the gap to every subscriber, ``Uplink`` tells the node itself.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
@@ -29,6 +31,10 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # after 5 s of outage is joined up to 4 s later. Ours: 0.1 s, 0.2 s, then every 0.5 s, so a
 # node is back within 0.5 s of the router (a refused loopback connect every 0.5 s is cheap).
 RECONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+# How long a node whose liveliness token went (its link dropped, or ours did) has to come
+# back before it counts as gone: nodes retry on their own period (ours 0.5 s, zenoh's
+# default up to 4 s), with room to spare. A killed node is declared gone this much later.
+REJOIN_S = 5.0
 
 
 class BusError(ValueError):
@@ -234,6 +240,54 @@ def watch_liveliness(session: zenoh.Session, key_expr: str,
         on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
     return session.liveliness().declare_subscriber(key_expr, cb, history=True)
+
+
+def routers(session: zenoh.Session) -> int:
+    """How many routers this session has a link to now (0 for a peer without one)."""
+    return len(list(session.info.routers_zid()))
+
+
+@dataclass
+class Uplink:
+    """Is this node cut off from its router, and have the nodes it listens to left? Pure:
+    fed the router count, their liveliness and a clock (s). A node that never had a router
+    (the default peers) is never cut off."""
+    had_router: bool = False
+    lost_at: float | None = None          # when the last router went, while cut off
+    back_at: float = -math.inf            # when a router came back last
+    outages: list[float] = field(default_factory=list)   # durations of past outages (s)
+    left_at: float | None = None          # since when none of the watched nodes is alive
+
+    @property
+    def cut_off(self) -> bool:
+        return self.lost_at is not None
+
+    def settled(self, now: float, rejoin_s: float = REJOIN_S) -> bool:
+        """Connected, and for ``rejoin_s`` since the last reconnection: a node whose token
+        is missing now has gone, it is not still reconnecting (nor are we cut off)."""
+        return not self.cut_off and now - self.back_at >= rejoin_s
+
+    def left(self, alive: list[bool], now: float, rejoin_s: float = REJOIN_S) -> bool:
+        """Have the watched nodes (``alive``: their tokens, once seen) left for good? None
+        alive for ``rejoin_s`` (a dropped link is back by then) while we were ``settled``."""
+        if not alive or any(alive):
+            self.left_at = None
+            return False
+        self.left_at = now if self.left_at is None else self.left_at
+        return now - self.left_at >= rejoin_s and self.settled(now, rejoin_s)
+
+    def update(self, n_routers: int, now: float) -> str | None:
+        """Note the router count; return "lost" or "back" when that changed, else None."""
+        if n_routers and self.lost_at is not None:
+            self.outages.append(now - self.lost_at)
+            self.lost_at, self.back_at = None, now
+            return "back"
+        if n_routers:
+            self.had_router = True
+        elif self.had_router and self.lost_at is None:
+            self.lost_at = now
+            return "lost"
+        return None
 
 
 class StopFlag:

@@ -178,8 +178,10 @@ def record(cfg: dict, *, out: Path, key_expr: str, zenoh_config: str | None,
     files = ", ".join(str(f) for f in s.files) or "no continuous file"
     snaps = f"; {len(s.snapshots)} snapshot file(s)" if snapshots else ""
     samples = f" ({sum(s.missing_samples.values())} samples)" if s.missing_samples else ""
+    outages = (f"; cut off from the router {len(s.outages)}× ({', '.join(f'{o:.1f}' for o in s.outages)} s)"
+               if s.outages else "")
     print(f"record: {s.messages} messages ({s.bytes / 1e6:.1f} MB) in {files}{snaps}; {missing} missing by "
-          f"sequence{samples}, {s.skipped} foreign samples skipped; finished: {s.reason}", file=sys.stderr)
+          f"sequence{samples}, {s.skipped} foreign samples skipped{outages}; finished: {s.reason}", file=sys.stderr)
     return 1 if s.reason.startswith(("disk full", "write failed")) else 0
 
 
@@ -260,13 +262,19 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
                 publishers[key] = alive
 
         watch = bus.watch_liveliness(session, f"rig/{rid}/node/*", on_live)
+        uplink = bus.Uplink()            # a dropped link or router takes the rig's token away for a while
         print(f"diagnose: live on rig/{rid}/sensor/* → rig/{rid}/diag/<channel>, {window_s:g} s windows "
               f"every {hop_s:g} s", file=sys.stderr)
         with stop_on_signals() as stop:
             while not stop.is_set():
                 item = inbox.get(0.2)
+                now = time.monotonic()          # after the wait: a token gone meanwhile is judged afresh
+                change = uplink.update(bus.routers(session), now)
+                if change:
+                    print("diagnose: cut off from the router, waiting for zenoh to reconnect" if change == "lost"
+                          else f"diagnose: back on the router after {uplink.outages[-1]:.1f} s", file=sys.stderr)
                 if item is None:
-                    if publishers and not any(publishers.values()):
+                    if uplink.left(list(publishers.values()), now):
                         reason = "publishers left the network"
                         break
                     continue

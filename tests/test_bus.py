@@ -148,6 +148,33 @@ def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
         s.close()
 
 
+def test_uplink_tells_a_cut_off_node_from_one_that_never_had_a_router():
+    u = bus.Uplink()
+    assert [u.update(0, t) for t in (0.0, 1.0)] == [None, None] and not u.cut_off   # a plain peer
+    assert u.update(1, 2.0) is None and not u.cut_off
+    assert u.update(0, 3.0) == "lost" and u.cut_off
+    assert u.update(0, 4.0) is None and u.cut_off
+    assert u.update(1, 4.5) == "back" and not u.cut_off
+    assert u.outages == [1.5] and u.back_at == 4.5
+    assert not u.settled(4.5 + bus.REJOIN_S - 0.1) and u.settled(4.5 + bus.REJOIN_S)  # others rejoin meanwhile
+    assert bus.Uplink().settled(0.0)                               # never cut off: settled from the start
+
+
+def test_a_vanished_node_has_rejoin_s_to_come_back_counted_from_our_own_reconnection():
+    r = bus.REJOIN_S
+    u = bus.Uplink()
+    assert not u.left([], 0.0) and not u.left([True], 0.0)         # none seen yet; alive
+    assert not u.left([False], 1.0) and not u.left([False], 1.0 + r - 0.1)
+    assert not u.left([True], 1.0 + r - 0.05)                      # it rejoined (its link came back)
+    assert not u.left([False], 2.0 + r) and u.left([False], 2.0 + 2 * r)
+    u = bus.Uplink()
+    u.update(1, 0.0)
+    u.update(0, 1.0)                                               # our router went: every token with it
+    assert not u.left([False], 1.0) and not u.left([False], 1.0 + 3 * r)   # cut off: never "left"
+    u.update(1, 30.0)
+    assert not u.left([False], 30.0 + r - 0.1) and u.left([False], 30.0 + r)
+
+
 def test_reconnect_retry_is_ours_unless_the_file_sets_one(tmp_path):
     import json
 
