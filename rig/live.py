@@ -4,6 +4,11 @@ Each block is due at ``start + t_end / speed_factor``; it is published as soon a
 due (never before: a consumer sees the rig as it would see real hardware). A block that
 goes out later than one block period after it was due is an overrun: counted, reported on
 ``rig/<id>/status``, never dropped. ``Pacer`` is the pure part (clock injected).
+
+Cut off from its router (a restart, a link drop), the rig goes on at its pace: zenoh has
+nowhere to send the blocks, so they are lost to every subscriber (the sequence numbers
+show it) while zenoh reconnects. The rig counts them and says so, on its terminal and in
+the ``message`` of its next statuses.
 """
 
 from __future__ import annotations
@@ -67,11 +72,14 @@ class LiveSummary:
     lag_p99_ms: float
     messages: int
     reason: str
+    cut_off_blocks: int = 0               # blocks published while cut off from the router
+    outages: list[float] = field(default_factory=list)   # their durations (s)
 
 
 def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: bus.StopFlag,
              status_period_s: float = 0.5, wait_subscribers_s: float = 0.0,
-             progress: Callable[[float, float, float], None] | None = None) -> LiveSummary:
+             progress: Callable[[float, float, float], None] | None = None,
+             log: Callable[[str], None] = lambda line: None) -> LiveSummary:
     """Publish ``source`` paced to the wall clock until its end or ``stop``."""
     rid = source.rig_id
     pubs: dict[str, object] = {}
@@ -102,7 +110,9 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     status_args = dict(speed_factor=speed_factor)
     publish(source.status(state="starting", wall_ns=time.time_ns(), sim_s=0.0, lag_s=0.0, overruns=0,
                           blocks=0, rpm=float(source.profile.rpm[0]), **status_args))
-    n_blocks = 0
+    n_blocks = cut_blocks = 0
+    uplink = bus.Uplink()
+    note = ""                                 # for the statuses, once something was lost
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
     try:
@@ -110,15 +120,23 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
             if stop.wait(pacer.wait_s(blk.t_end_s)):
                 reason = stop.reason or "stopped"
                 break
+            change = uplink.update(bus.routers(session), pacer.clock())
+            if change == "lost":
+                log(f"rig: cut off from the router at t = {blk.t_end_s:.2f} s; blocks are lost until zenoh reconnects")
+            elif change == "back":
+                note = f"{cut_blocks} blocks published while cut off from the router"
+                log(f"rig: back on the router after {uplink.outages[-1]:.1f} s; {note}")
             for m in blk.messages:
                 publish(m)
             lag = pacer.published(blk.t_end_s)
             n_blocks += 1
+            cut_blocks += uplink.cut_off
             sim_s, rpm = blk.t_end_s, blk.rpm
             if pacer.clock() - t_status >= status_period_s:
                 t_status = pacer.clock()
                 publish(source.status(state="running", wall_ns=time.time_ns(), sim_s=sim_s, lag_s=lag,
-                                      overruns=pacer.overruns, blocks=n_blocks, rpm=rpm, **status_args))
+                                      overruns=pacer.overruns, blocks=n_blocks, rpm=rpm, message=note,
+                                      **status_args))
                 if progress is not None:
                     progress(sim_s, rpm, lag)
         p50, p99 = pacer.lag_percentiles_ms()
@@ -133,4 +151,4 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         for p in pubs.values():
             p.undeclare()
     return LiveSummary(n_blocks, sim_s, wall_s, pacer.overruns, p50, p99,
-                       sent[0], reason)
+                       sent[0], reason, cut_blocks, list(uplink.outages))

@@ -106,9 +106,11 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
             summary = _run_live(source, session, speed_factor, stop, recorder is not None)
         if sys.stderr.isatty():
             print(file=sys.stderr)
+        cut = (f"; {summary.cut_off_blocks} blocks published while cut off from the router "
+               f"({', '.join(f'{o:.1f}' for o in summary.outages)} s)" if summary.outages else "")
         print(f"rig: {summary.blocks} blocks, {summary.sim_s:.1f} s simulated in {summary.wall_s:.1f} s wall;"
               f" publish lag p50 {summary.lag_p50_ms:.1f} ms, p99 {summary.lag_p99_ms:.1f} ms;"
-              f" {summary.overruns} overruns ({summary.reason})")
+              f" {summary.overruns} overruns{cut} ({summary.reason})")
     finally:
         session.close()
         if recorder is not None:
@@ -123,8 +125,10 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
 def _run_live(source, session, speed_factor, stop, wait):
     from .live import run_live
 
+    tty = sys.stderr.isatty()
     return run_live(source, session, speed_factor=speed_factor, stop=stop,
-                    wait_subscribers_s=5.0 if wait else 0.0, progress=_status_printer())
+                    wait_subscribers_s=5.0 if wait else 0.0, progress=_status_printer(),
+                    log=lambda line: print(("\n" if tty else "") + line, file=sys.stderr, flush=True))
 
 
 def _wait_token(session, key: str, timeout_s: float) -> bool:

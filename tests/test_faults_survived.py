@@ -1,10 +1,13 @@
-"""Faults the nodes survive: the rig killed mid-run, the disk filling up under the recorder."""
+"""Faults the nodes survive: the rig killed mid-run, the disk filling up under the recorder,
+the zenoh router restarted under rig and recorder."""
 
 import errno
+import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -159,3 +162,239 @@ def test_live_diagnostics_end_when_the_rig_vanishes(tmp_path):
     _, err = diag.communicate(timeout=30)
     assert diag.returncode == 0, err
     assert "publishers left the network" in err and "reports" in err
+
+
+# --------------------------------------------------------------- router restart / link drop
+
+EXAMPLES = ROOT / "examples" / "zenoh"
+GAP_LINE = re.compile(r"record: gap on (\S+): (\d+) message\(s\) missing before sequence \d+(?: \((\d+) samples\))?")
+
+
+class _Lines:
+    """A process's text stream, read line by line on a thread (so it never fills up)."""
+
+    def __init__(self, stream):
+        self.lines: list[str] = []
+        self._th = threading.Thread(target=lambda: self.lines.extend(iter(stream.readline, "")), daemon=True)
+        self._th.start()
+
+    def wait_for(self, text: str, timeout_s: float) -> bool:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and not self.has(text):
+            time.sleep(0.05)
+        return self.has(text)
+
+    def has(self, text: str) -> bool:
+        return any(text in ln for ln in self.lines)
+
+    def text(self) -> str:
+        self._th.join(10.0)
+        return "".join(self.lines)
+
+
+def _router(cfg: Path, port: int) -> subprocess.Popen:
+    """docs/telemetry.md's router one-liner in its own process; returns once it listens."""
+    code = f"import zenoh, time; s = zenoh.open(zenoh.Config.from_file({str(cfg)!r})); time.sleep(1e9)"
+    p = subprocess.Popen([sys.executable, "-c", code])
+    t_end = time.monotonic() + 20
+    while time.monotonic() < t_end:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return p
+        time.sleep(0.05)
+    p.kill()
+    raise AssertionError("the router did not come up")
+
+
+def _log_truth(path: Path):
+    """From the file alone: per topic the sequences present, and per sensor topic the
+    samples missing (from the blocks' first-sample times, sample rate and sizes)."""
+    seqs: dict[str, list[int]] = {}
+    blocks: dict[str, list[tuple[int, int, int, float]]] = {}
+    notes = set()
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None               # a finished, indexed file
+        for _s, ch, m in reader.iter_messages(log_time_order=False):
+            seqs.setdefault(ch.topic, []).append(m.sequence)
+            if "/sensor/" in ch.topic:
+                b = pb.SampleBlock.FromString(m.data)
+                blocks.setdefault(ch.topic, []).append((b.sequence, b.t0_ns, len(b.counts), b.sample_rate_hz))
+            elif ch.topic.endswith("/status"):
+                notes.add(pb.RigStatus.FromString(m.data).message)
+    missing = {}
+    for k, v in seqs.items():
+        assert len(v) == len(set(v)), f"duplicates on {k}"
+        if max(v) - min(v) + 1 - len(v):
+            missing[k] = max(v) - min(v) + 1 - len(v)
+    samples = {}
+    for k, v in blocks.items():
+        v.sort()
+        n = sum(round((b[1] - a[1]) * a[3] / 1e9) - a[2] for a, b in zip(v, v[1:]))
+        if n:
+            samples[k] = n
+    per_block = {n for bl in blocks.values() for _, _, n, _ in bl}
+    return seqs, missing, samples, per_block, notes, sum(len(v) for v in seqs.values())
+
+
+class _Proxy:
+    """A TCP forwarder on loopback that can drop every link it carries and refuse new ones
+    for a while: a link drop between one node and the router (the others keep theirs)."""
+
+    def __init__(self, target_port: int):
+        self.port, self.target = int(_free_endpoint().rsplit(":", 1)[1]), target_port
+        self._socks: list[socket.socket] = []
+        self._lock = threading.Lock()
+        self.restore()
+
+    def restore(self) -> None:
+        self._srv = socket.create_server(("127.0.0.1", self.port))
+        threading.Thread(target=self._accept, args=(self._srv,), daemon=True).start()
+
+    def cut(self) -> None:
+        with self._lock:
+            socks, self._socks = [*self._socks, self._srv], []
+        for s in socks:
+            _shut(s)
+            s.close()
+
+    def _accept(self, srv: socket.socket) -> None:
+        while True:
+            try:
+                a, _ = srv.accept()
+                b = socket.create_connection(("127.0.0.1", self.target))
+            except OSError:
+                return
+            with self._lock:
+                self._socks += [a, b]
+            for x, y in ((a, b), (b, a)):
+                threading.Thread(target=self._pipe, args=(x, y), daemon=True).start()
+
+    @staticmethod
+    def _pipe(x: socket.socket, y: socket.socket) -> None:
+        try:
+            while data := x.recv(65536):
+                y.sendall(data)
+        except OSError:
+            pass
+        _shut(x)
+        _shut(y)
+
+
+def _shut(s: socket.socket) -> None:
+    try:
+        s.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+
+
+def _through_an_outage(tmp_path, *, link_drop: bool):
+    """Rig, recorder and live diagnostics as clients of a router (examples/zenoh, ports
+    made local). Once the rig publishes, either the router is SIGKILLed for 1.5 s and
+    restarted on its port (every node's link closes), or (``link_drop``) only the rig's
+    link, which goes through a ``_Proxy``, is cut for 1.5 s. No node is restarted; the rig
+    is stopped (SIGTERM) 3 s after the recorder saw data again. Returns the logs and file."""
+    port = int(_free_endpoint().rsplit(":", 1)[1])
+    router_cfg = tmp_path / "router.json5"
+    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
+    client = (EXAMPLES / "client.json5").read_text()
+    client_cfg, rig_cfg = tmp_path / "client.json5", tmp_path / "rig_client.json5"
+    client_cfg.write_text(client.replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    out = tmp_path / "r.mcap"
+    procs = [_router(router_cfg, port)]
+    proxy = _Proxy(port) if link_drop else None
+    rig_cfg.write_text(client.replace("tcp/hostA:7447", f"tcp/127.0.0.1:{proxy.port if proxy else port}"))
+
+    def node(*args, cfg=client_cfg) -> tuple[subprocess.Popen, _Lines]:
+        p = subprocess.Popen([sys.executable, "-m", "rig", *args, "--zenoh-config", str(cfg)], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(p)
+        return p, _Lines(p.stderr)
+
+    try:
+        recorder, rec_err = node("record", "--out", str(out))
+        assert rec_err.wait_for("record: rig/**", 30), rec_err.text()          # its session is open
+        diag, diag_err = node("diagnose", "--live")
+        assert diag_err.wait_for("diagnose: live on", 30), diag_err.text()
+        rig, rig_err = node("run", "--rpm", "3000", "--duration", "60", "--set", "sim.settle=0.2", cfg=rig_cfg)
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and (not out.exists() or out.stat().st_size < 200_000):
+            time.sleep(0.1)
+        assert out.exists() and out.stat().st_size >= 200_000, rec_err.text()
+        if proxy:
+            proxy.cut()
+            time.sleep(1.5)
+            proxy.restore()
+        else:
+            procs[0].send_signal(signal.SIGKILL)
+            procs[0].wait()
+            time.sleep(1.5)
+            procs.append(_router(router_cfg, port))
+        assert rec_err.wait_for("record: gap on rig/virtual/sensor/", 20), rec_err.text() + rig_err.text()
+        size_at_gap = out.stat().st_size
+        time.sleep(3.0)                                        # the recording goes on
+        diag_alive = diag.poll() is None
+        rig.send_signal(signal.SIGTERM)
+        rig_out, _ = rig.communicate(timeout=30)
+        recorder.wait(timeout=30)
+        diag.wait(timeout=30)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if proxy:
+            proxy.cut()
+    err, rig_log, diag_log = rec_err.text(), rig_err.text(), diag_err.text()
+    assert recorder.returncode == 0 and rig.returncode == 0, err + rig_log
+    assert diag_alive and diag.returncode == 0, diag_log                  # live diagnostics too
+    assert "finished: publishers finished" in err, err                    # not "left the network"
+    assert "rig: cut off from the router" in rig_log and "rig: back on the router" in rig_log, rig_log
+    assert out.stat().st_size > size_at_gap + 200_000                     # data after the gap
+    return err, rig_log, rig_out, diag_log, out
+
+
+def _assert_gaps_exact(err: str, out: Path) -> dict[str, int]:
+    """The recorder's gap lines and summary against the file: per topic exactly the blocks
+    and samples the file lacks, and every message it received is in the file."""
+    seqs, missing, samples, per_block, notes, n_messages = _log_truth(out)
+    reported, reported_samples = {}, {}
+    for key, blocks, n in GAP_LINE.findall(err):
+        reported[key] = reported.get(key, 0) + int(blocks)
+        if n:
+            reported_samples[key] = reported_samples.get(key, 0) + int(n)
+    sensors = [k for k in seqs if "/sensor/" in k]
+    assert len(sensors) == 8 and all(missing.get(k, 0) > 0 for k in sensors), missing   # a real gap
+    assert reported == missing                                      # exact, per topic
+    assert reported_samples == samples                              # exact, from the sample times
+    (n_per_block,) = per_block                                      # 40 ms × 25.6 kHz = 1024
+    assert all(samples[k] == missing[k] * n_per_block for k in sensors)   # samples = blocks × block size
+    m = re.search(r"record: (\d+) messages .* (\d+) missing by sequence \((\d+) samples\)", err)
+    assert m and int(m[1]) == n_messages, err                        # nothing received was lost
+    assert int(m[2]) == sum(missing.values()) and int(m[3]) == sum(samples.values())
+    assert any("blocks published while cut off from the router" in s for s in notes)   # the rig's word, in the file
+    return missing
+
+
+def _figures(what: str, err: str, rig_log: str, rig_out: str, missing: dict[str, int]) -> None:
+    back = re.findall(r"back on the router after (\S+ s)", err + rig_log)
+    print(f"\n{what}: back after {back}; missing blocks {sorted(set(missing.values()))} "
+          f"(status {missing.get('rig/virtual/status', 0)}); {rig_out.strip()}")
+
+
+def test_router_restart_nodes_reconnect_and_the_gap_is_counted_exactly(tmp_path):
+    """The router SIGKILLed for 1.5 s and restarted: rig, recorder and diagnostics all lose
+    their link and reconnect by themselves; the recording goes on after the gap, which the
+    recorder reports exactly, and it finishes a valid file when the rig ends."""
+    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, link_drop=False)
+    assert "record: cut off from the router" in err and "record: back on the router after" in err, err
+    assert "diagnose: back on the router" in diag_log, diag_log
+    _figures("router restart", err, rig_log, rig_out, _assert_gaps_exact(err, out))
+
+
+def test_the_rigs_link_dropped_the_recorder_waits_for_it_and_counts_the_gap(tmp_path):
+    """Only the rig's link cut for 1.5 s (the recorder keeps its router): the recorder sees
+    the rig's token vanish, waits for it to rejoin instead of finishing, and counts the gap."""
+    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, link_drop=True)
+    assert "record: cut off" not in err and "diagnose: cut off" not in diag_log   # theirs held
+    _figures("link drop", err, rig_log, rig_out, _assert_gaps_exact(err, out))
