@@ -87,6 +87,10 @@ class SlowSession:
     def undeclare(self):
         pass
 
+    @property
+    def info(self):                    # a peer without a router (rig.bus.routers)
+        return type("Info", (), {"routers_zid": staticmethod(lambda: [])})()
+
 
 class FakeSource:
     """Blocks whose data times derive from ``start_ns`` when they are made (as RigSource)."""
