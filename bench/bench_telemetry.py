@@ -732,7 +732,8 @@ def _write_recorder_loop(path: Path, pool, n: int, block_ns: int) -> np.ndarray:
             assert cls is not None and wire.message_class(m.topic) is cls
             msg = wire.decode(cls, m.data)
             publish_ns, seq = wire.stamp(msg)
-            tracker.observe(m.topic, seq)
+            block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if isinstance(msg, wire.pb.SampleBlock) else None
+            tracker.observe(m.topic, seq, block)
             w.write(m.topic, m.schema, m.data, log_ns=time.time_ns(), publish_ns=publish_ns, sequence=seq)
     return _clock() - t0
 
