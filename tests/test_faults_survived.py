@@ -378,8 +378,9 @@ def _assert_gaps_exact(err: str, out: Path) -> dict[str, int]:
 
 def _figures(what: str, err: str, rig_log: str, rig_out: str, missing: dict[str, int]) -> None:
     back = re.findall(r"back on the router after (\S+ s)", err + rig_log)
+    line = next(ln for ln in err.splitlines() if "gap on rig/virtual/sensor/disk1_v" in ln)
     print(f"\n{what}: back after {back}; missing blocks {sorted(set(missing.values()))} "
-          f"(status {missing.get('rig/virtual/status', 0)}); {rig_out.strip()}")
+          f"(status {missing.get('rig/virtual/status', 0)}); {rig_out.strip()}\n{line}")
 
 
 def test_router_restart_nodes_reconnect_and_the_gap_is_counted_exactly(tmp_path):
