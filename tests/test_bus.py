@@ -146,3 +146,57 @@ def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
     sub.undeclare()
     for s in (b, a, router):
         s.close()
+
+
+def test_uplink_tells_a_cut_off_node_from_one_that_never_had_a_router():
+    u = bus.Uplink()
+    assert [u.update(0, t) for t in (0.0, 1.0)] == [None, None] and not u.cut_off   # a plain peer
+    assert u.update(1, 2.0) is None and not u.cut_off
+    assert u.update(0, 3.0) == "lost" and u.cut_off
+    assert u.update(0, 4.0) is None and u.cut_off
+    assert u.update(1, 4.5) == "back" and not u.cut_off
+    assert u.outages == [1.5] and u.back_at == 4.5
+    assert not u.settled(4.5 + bus.REJOIN_S - 0.1) and u.settled(4.5 + bus.REJOIN_S)  # others rejoin meanwhile
+    assert bus.Uplink().settled(0.0)                               # never cut off: settled from the start
+
+
+def test_a_vanished_node_has_rejoin_s_to_come_back_counted_from_our_own_reconnection():
+    r = bus.REJOIN_S
+    u = bus.Uplink()
+    assert not u.left([], 0.0) and not u.left([True], 0.0)         # none seen yet; alive
+    assert not u.left([False], 1.0) and not u.left([False], 1.0 + r - 0.1)
+    assert not u.left([True], 1.0 + r - 0.05)                      # it rejoined (its link came back)
+    assert not u.left([False], 2.0 + r) and u.left([False], 2.0 + 2 * r)
+    u = bus.Uplink()
+    u.update(1, 0.0)
+    u.update(0, 1.0)                                               # our router went: every token with it
+    assert not u.left([False], 1.0) and not u.left([False], 1.0 + 3 * r)   # cut off: never "left"
+    u.update(1, 30.0)
+    assert not u.left([False], 30.0 + r - 0.1) and u.left([False], 30.0 + r)
+
+
+def test_reconnect_retry_is_ours_unless_the_file_sets_one(tmp_path):
+    import json
+
+    plain = tmp_path / "client.json5"
+    plain.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"] } }')
+    assert json.loads(bus.load_zenoh_config(plain).get_json("connect/retry")) == bus.RECONNECT_RETRY
+    own = tmp_path / "own.json5"
+    own.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"], retry: { period_max_ms: 9000 } } }')
+    assert json.loads(bus.load_zenoh_config(own).get_json("connect/retry"))["period_max_ms"] == 9000
+    assert json.loads(bus._base_config().get_json("connect/retry")) == bus.RECONNECT_RETRY
+
+
+def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = tmp_path / "client.json5"
+    cfg.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{_free_endpoint()}"] }} }}')
+    r = subprocess.run([sys.executable, "-m", "rig", "record", "--out", str(tmp_path / "r.mcap"),
+                        "--zenoh-config", str(cfg)], cwd=Path(__file__).resolve().parents[1],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith(f"rig: error: zenoh config '{cfg}': Unable to connect"), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and " at /" not in r.stderr and "Traceback" not in r.stderr
