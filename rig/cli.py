@@ -113,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--live", action="store_true",
                    help="subscribe to the rig on zenoh and publish reports on rig/<id>/diag/<channel>")
     p.add_argument("--hop", type=float, default=0.5, metavar="S", help="with --live: a report every S s (default 0.5)")
+    p.add_argument("--nice", type=int, default=MONITOR_NICE, metavar="N",
+                   help=f"with --live: lower this monitor's CPU priority by N (0–19, default {MONITOR_NICE}) "
+                        "so that the rig keeps its pace on a busy machine")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
     p.add_argument("--json", metavar="OUT", default=None, help="write the results as JSON")
     p.add_argument("--window", type=float, default=1.0, metavar="S", help="window length (s)")
@@ -179,6 +182,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="channel of the rpm–frequency map and the measured Campbell peaks (default frame3_v)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="live: stop after S seconds")
     p.add_argument("--exit-when-finished", action="store_true", help="live: stop when the rig reports it finished")
+    p.add_argument("--nice", type=int, default=MONITOR_NICE, metavar="N",
+                   help=f"live: lower the viewer's CPU priority by N (0–19, default {MONITOR_NICE}) "
+                        "so that the rig keeps its pace on a busy machine")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
     p.set_defaults(handler=_view)
 
@@ -355,6 +361,8 @@ def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
     _readable(args.campbell, "--campbell")
     _readable(args.zenoh_config, "--zenoh-config")
+    if paths is None:
+        _lower_priority(args.nice)
     viewer = importlib.import_module("rig.viewer")
     mode = "spawn" if args.spawn else "web" if args.web else "save" if save is not None else None
     opt = viewer.ViewOptions(fmax_hz=args.fmax, map_channel=args.map_channel,
@@ -393,6 +401,7 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
             if not (math.isfinite(v) and v > 0):
                 raise UsageError(f"{flag} must be > 0 s (got {v})")
         _readable(args.zenoh_config, "--zenoh-config")
+        _lower_priority(args.nice)
         try:
             params = diagnose._params(cfg, args.band, args.locked_orders, args.pfa)
         except ValueError as e:
@@ -411,6 +420,21 @@ def _campaign(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     _readable(args.spec, "SPEC")
     return importlib.import_module("rig.campaign").command(
         cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler)
+
+
+# Live monitors (diagnose --live, view) run niced: on 2 cores shared with the rig, the
+# recorder and each other, their bursts (an FFT pass, a Rerun batch) otherwise delay the
+# rig's publishing (issue 3: p99 lag < 50 ms). The recorder keeps the default priority: it
+# must keep up, or its back-pressure stalls the rig.
+MONITOR_NICE = 10
+
+
+def _lower_priority(n: int) -> None:
+    """Lower this process's CPU priority by n (its children inherit it)."""
+    if not 0 <= n <= 19:
+        raise UsageError(f"--nice must be in 0..19 (got {n})")
+    if n:
+        os.nice(n)
 
 
 def _nonneg(v: float, flag: str) -> None:

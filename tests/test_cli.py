@@ -33,6 +33,8 @@ def _one_line(capsys) -> str:
     (["simulate", "--rpm", "100", "--duration", "1", "--fs", "0", "--out", "r.npz"], "--fs"),
     (["simulate", "--rpm", "100", "--duration", "1", "--out", "r.csv"], "--out"),
     (["simulate", "--rpm", "100", "--duration", "1", "--out", "no/such/dir/r.npz"], "--out"),
+    (["diagnose", "--live", "--nice", "-1"], "--nice"),
+    (["view", "--nice", "20", "--duration", "1"], "--nice"),
 ])
 def test_bad_input_exit_2(argv, needle, capsys):
     assert main(argv) == 2

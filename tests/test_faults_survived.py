@@ -2,6 +2,7 @@
 the zenoh router restarted under rig and recorder."""
 
 import errno
+import os
 import re
 import signal
 import socket
@@ -153,6 +154,8 @@ def test_live_diagnostics_end_when_the_rig_vanishes(tmp_path):
     diag = subprocess.Popen([sys.executable, "-m", "rig", "diagnose", "--live", "--set", f"bus.endpoint={ep}"],
                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
     time.sleep(2.0)
+    # a monitor yields the CPU to the rig: niced by the default 10
+    assert os.getpriority(os.PRIO_PROCESS, diag.pid) == min(os.getpriority(os.PRIO_PROCESS, 0) + 10, 19)
     rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
                             "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
