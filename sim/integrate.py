@@ -117,10 +117,11 @@ def _solve4(A, b, out):
 @njit(cache=True, fastmath=True)
 def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
-          Br, rub, defect, qn, vn, an, f, J, F, R):
+          Br, rub, defect, qn, vn, an, f, J, F, R, fg):
     """One Newmark step of length h to time t1, with the CRB law if ``use_crb`` (else the
     bearing is open) and the rub contact when ``rub[0]`` > 0 (:func:`_rub_load`).
-    ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch.
+    ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch. ``fg``: a guess of the
+    bearing force (the previous step's) to start Newton from x_lin + W fg.
     Returns (g, newton iterations, θ, rub contact 0/1); g = −1 when the law is off."""
     n = q.shape[0]
     a0 = 1.0 / (BETA * h * h)
@@ -163,11 +164,18 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
                 s2 += P[i, k] * v[k]
                 s3 += P[i, k] * a[k]
             xlin[i] = s0
-            x[i] = s0
             x0[i] = s1
             xv0[i] = s2
             xa0[i] = s3
             dx[i] = 0.0
+        guessed = False
+        for i in range(4):
+            acc = xlin[i]
+            for k in range(4):
+                acc += W[i, k] * fg[k]
+                if fg[k] != 0.0:
+                    guessed = True
+            x[i] = acc
         c_eff = _c_eff(w, clearance, cage_ratio, centr)
         cage = cage0 + cage_ratio * th
         lam = 1.0
@@ -193,7 +201,8 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
                 if abs(acc) > rn:
                     rn = abs(acc)
             if it == 0:
-                if g <= 0.0:
+                # from x_lin out of contact the answer is f = 0 (from a guess, Newton finds it)
+                if g <= 0.0 and not guessed:
                     break
                 rnorm = rn
             elif rn > rnorm:
@@ -332,8 +341,9 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     method: FROZEN — the contact state of the step start holds for the whole step (the
     classical scheme of paper Fig. 10a); EVENT — a step whose end state differs is split at
     the event time (Fig. 10b); IMPLICIT — the full contact law inside the Newton iteration,
-    no split. ev_t receives the event times (s) up to its length. ``resume`` (length n + 3, or
-    empty) holds [a, ω of the factorisation, contact gap, steps done since t0] to continue a
+    no split. ev_t receives the event times (s) up to its length. ``resume`` (length n + 7, or
+    empty) holds [a, ω of the factorisation, contact gap, steps done since t0, the last
+    bearing force (4)] to continue a
     previous call bit for bit (same t0): read when resume[n] ≥ 0 (else computed from q, v),
     written back at the end.
 
@@ -363,6 +373,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     J = np.zeros((17, 4))   # the CRB's 4×4 Jacobian, then _step's scratch
     xs4 = np.zeros(4)
     zero4 = np.zeros(4)
+    fprev = np.zeros(4)     # the last step's bearing force: Newton's starting guess
     F = np.zeros(n)
     R = np.zeros(n)
     # initial acceleration: M a = F − D v − K q + Pᵀ f
@@ -370,11 +381,13 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     _add_load(t0, tk, wk, thk, Fg, By, Bz, U, ph, LD, F)
     w_fact = w0
     step0 = 0
-    if resume.shape[0] == n + 3 and resume[n] >= 0.0:
+    if resume.shape[0] == n + 7 and resume[n] >= 0.0:
         a = resume[:n].copy()
         w_fact = resume[n]
         g_prev = resume[n + 1]
         step0 = int(resume[n + 2])
+        for i in range(4):
+            fprev[i] = resume[n + 3 + i]
         D = C + w_fact * G
     else:
         D = C + w0 * G
@@ -401,7 +414,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         law0 = use_crb and (in0 or method == IMPLICIT)
         g, it, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, law0,
-                             Br, rub, defect, qn, vn, an, f, J, F, R)
+                             Br, rub, defect, qn, vn, an, f, J, F, R, fprev)
         stats[1] += it
         if use_crb and not law0:
             g = _g_at(qn, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
@@ -456,7 +469,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                         fac_a = _factor(tau, M, K, D, P, Fg, By, Bz)
                         _, it1, _, _ = _step(tau, q, v, a, t + tau, fac_a, P, xoff, tk, wk, thk, U,
                                              ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
-                                             damp, in0, Br, rub, defect, q1, v1, acc1, f, J, F, R)
+                                             damp, in0, Br, rub, defect, q1, v1, acc1, f, J, F, R, fprev)
                         stats[1] += it1
                         fac_r = _factor(h - tau, M, K, D, P, Fg, By, Bz)
                         stats[2] += 2
@@ -468,7 +481,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                     # ... part 2 to the step end in the new state
                     g, it2, _, rb = _step(hr, qs, vs, as_, t1, fac_r, P, xoff, tk, wk, thk, U, ph, LD,
                                           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp,
-                                          not in0, Br, rub, defect, qn, vn, an, f, J, F, R)
+                                          not in0, Br, rub, defect, qn, vn, an, f, J, F, R, fprev)
                     stats[1] += it2
                     if in0:
                         g = _g_at(qn, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
@@ -481,7 +494,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                             g, it3, _, rb = _step(hr, qs, vs, as_, t1, fac_r, P, xoff, tk, wk, thk,
                                                   U, ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio,
                                                   cage0, centr, damp, True, Br, rub, defect, qn, vn, an, f,
-                                                  J, F, R)
+                                                  J, F, R, fprev)
                             stats[1] += it3
                 # else: the event sits at the step end; the next step starts in the new state
             if n_ev < ev_t.shape[0]:
@@ -492,6 +505,8 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         v, vn = vn, v
         a, an = an, a
         g_prev = g
+        for i in range(4):
+            fprev[i] = f[i]
         if (step + 1) % decim == 0 and k_out < nout:
             for r in range(no):
                 sy = 0.0
@@ -509,9 +524,11 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
             progress[0] = step
     if progress.shape[0] > 0:
         progress[0] = nsteps
-    if resume.shape[0] == n + 3:
+    if resume.shape[0] == n + 7:
         resume[:n] = a
         resume[n] = w_fact
         resume[n + 1] = g_prev
         resume[n + 2] = step0 + nsteps
+        for i in range(4):
+            resume[n + 3 + i] = fprev[i]
     return Y, V, contact, FB, stats, q, v

@@ -303,7 +303,7 @@ class Simulator:
         q, v = self.q_static.copy(), np.zeros(self.red.n)
         n_settle = int(round(settle * fs))
         # the kernel's carried state: run() = settle call + one call, so stream the same way
-        resume = np.full(self.red.n + 3, -1.0)
+        resume = np.full(self.red.n + 7, -1.0)
         t_start = float(profile.t[0])
         if n_settle:
             kp = None if faults is None else faults(t_start)

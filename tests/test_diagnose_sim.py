@@ -27,7 +27,10 @@ def _run(rpm: float, sets=()):
     sim = Simulator(cfg)
     res = sim.run(Profile.constant(rpm, 2.0), settle=1.0)
     fs = float(cfg["sim"]["fs"])
-    params = DetectParams(locked_orders=bearing_orders(cfg))
+    # f_M searched in the band of the stator's local modes (the fm_sideband detector's
+    # default): the rotor's own non-synchronous whirl near its first mode (37–56 Hz) is the
+    # other unlocked line at 5600 rpm and, in some windows, the stronger one at frame3
+    params = DetectParams(locked_orders=bearing_orders(cfg), band_hz=(100.0, 1000.0))
     f_r = res.rpm / 60.0
     ang = dsp.angle_from_rpm(res.rpm, fs)
     out = {"fs": fs, "sim": sim, "res": res, "params": params}
