@@ -6,6 +6,12 @@ file's metadata records, writes every message with MCAP's fields as they are mea
 finishes the file when asked (SIGINT/SIGTERM), when the publishers it saw report
 ``finished``, or when they vanish from the network (liveliness) — and says which.
 
+A publisher's token also vanishes when its link drops, or the recorder's, or the router
+restarts: the recorder keeps its file open while cut off itself and gives vanished
+publishers ``rig.bus.REJOIN_S`` to reappear before it says they left (``bus.Uplink``).
+The blocks lost meanwhile are reported per topic, in messages and (sample blocks)
+samples, from the sequence numbers and sample times.
+
 Publishers are the nodes ``rig`` and ``replay`` (liveliness ``rig/<id>/node/<node>``);
 each is done when a ``RigStatus`` from that node (its ``node`` field) says ``finished``.
 A replay republishes the recorded rig's own status, "finished" included: that one is
@@ -19,6 +25,7 @@ from __future__ import annotations
 import errno
 import gc
 import json
+import math
 import queue
 import time
 from collections.abc import Callable
@@ -31,23 +38,44 @@ from .snapshot import SnapshotRecorder, alarm_reason
 from .writer import LogWriter
 
 
+def samples_between(prev: tuple[int, int, float], t0_ns: int) -> int:
+    """Samples missing between a block ``prev`` = (t0_ns, samples, sample_rate_hz) and the
+    next one received, which starts at ``t0_ns``: the rig's sample times are exact
+    (``t0 + i / fs``), so the count is exact too (0 when the blocks follow on)."""
+    t0_prev, n_prev, fs = prev
+    n = (t0_ns - t0_prev) * fs / 1e9
+    return max(0, round(n) - n_prev) if math.isfinite(n) else 0   # a bad block's rate: no count
+
+
 class SequenceTracker:
     """Per-topic sequence continuity: counts samples missing between received ones."""
 
     def __init__(self):
         self.last: dict[str, int] = {}
         self.missing: dict[str, int] = {}
+        self.missing_samples: dict[str, int] = {}   # sample blocks: samples in the missing blocks
+        self.gap_samples = 0                         # of the last gap that observe() found
+        self._block: dict[str, tuple[int, int, float]] = {}
 
-    def observe(self, topic: str, seq: int) -> int:
+    def observe(self, topic: str, seq: int, block: tuple[int, int, float] | None = None) -> int:
         """Record ``seq`` on ``topic``; return how many were skipped before it (0 normally).
-        A sequence that restarts below the last one (a publisher restarted) counts no gap."""
+        A sequence that restarts below the last one (a publisher restarted) counts no gap.
+        ``block`` = (t0_ns, samples, sample_rate_hz) of a sample block: a gap's samples are
+        counted too (``gap_samples``, ``missing_samples``)."""
         prev = self.last.get(topic)
+        prev_block = self._block.pop(topic, None)
         self.last[topic] = seq
+        if block is not None:
+            self._block[topic] = block
+        self.gap_samples = 0
         if prev is None or seq <= prev:
             return 0
         gap = seq - prev - 1
         if gap:
             self.missing[topic] = self.missing.get(topic, 0) + gap
+            if block is not None and prev_block is not None:
+                self.gap_samples = samples_between(prev_block, block[0])
+                self.missing_samples[topic] = self.missing_samples.get(topic, 0) + self.gap_samples
         return gap
 
     @property
@@ -63,7 +91,9 @@ class RecordSummary:
     skipped: int = 0                  # samples that were not our messages (counted, not written)
     replay_status: int = 0            # status of a replay node (seen, not written)
     snapshots: list[Path] = field(default_factory=list)
-    missing: dict[str, int] = field(default_factory=dict)
+    missing: dict[str, int] = field(default_factory=dict)          # blocks/messages, per topic
+    missing_samples: dict[str, int] = field(default_factory=dict)  # samples, per sensor topic
+    outages: list[float] = field(default_factory=list)             # seconds cut off from the router
     reason: str = ""
 
 
@@ -121,6 +151,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                  bus.listen(session, f"{rig_keys}/diag/**", on_diag)] if snap else []
     tok = bus.token(session, f"rig/{rid}/node/recorder")
     routes: dict[tuple[str, str | None], _Route | None] = {}
+    uplink = bus.Uplink()
     t_quiet = None
     # the heap of imports out of the collector's way: a full collection walking it held the
     # GIL for 20-70 ms here, and the receive times are taken under the GIL (bus.Inbox)
@@ -158,9 +189,11 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                         if w is not None:
                             w.add_metadata(*record_)
             publish_ns, seq = route.stamp(msg)
-            gap = tracker.observe(key, seq)
+            block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if route.samples else None
+            gap = tracker.observe(key, seq, block)
             if gap:
-                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}")
+                samples = f" ({tracker.gap_samples} samples)" if block else ""
+                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}{samples}")
             if writer is not None:
                 try:
                     writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
@@ -182,12 +215,18 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             while snap is not None and not triggers.empty():
                 snap.trigger(*triggers.get_nowait())
             batch = inbox.get_batch(0.1)
+            now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
+            change = uplink.update(bus.routers(session), now)
+            if change == "lost":
+                log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
+            elif change == "back":
+                log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
             if not batch:
                 if writer is not None:
                     writer.tick()
                 if snap is not None:
                     snap.poll(time.time_ns())
-                gone = publishers and not any(publishers.values())
+                gone = uplink.left(list(publishers.values()), now)
                 done = bool(publishers) and all(_node_of(k) in finished for k in publishers)
                 if stop.is_set() or gone or done:
                     # drain what is still in flight, then finish
@@ -214,6 +253,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             sub.undeclare()
         tok.undeclare()
     summary.missing = dict(tracker.missing)
+    summary.missing_samples = dict(tracker.missing_samples)
+    summary.outages = list(uplink.outages)
     return summary
 
 
@@ -224,6 +265,7 @@ class _Route:
     stamp: Callable
     rig: str
     status: bool                      # a RigStatus: its node and state are looked at
+    samples: bool                     # a SampleBlock: a gap is counted in samples too
 
 
 _UNSEEN = object()
@@ -239,7 +281,8 @@ def _route(key: str, schema: str | None):
     cls = wire.BY_SCHEMA.get(schema or "")
     if cls is None or wire.message_class(key) is not cls:
         return None
-    return _Route(cls=cls, stamp=wire.STAMPERS[cls], rig=key.split("/")[1], status=cls is wire.pb.RigStatus)
+    return _Route(cls=cls, stamp=wire.STAMPERS[cls], rig=key.split("/")[1], status=cls is wire.pb.RigStatus,
+                  samples=cls is wire.pb.SampleBlock)
 
 
 def _node_of(liveliness_key: str) -> tuple[str, str]:

@@ -2,7 +2,10 @@
 
 Unknowns: the diameters of the Disk 1 span, of the elongated shaft and of its neck to the 3#
 journal, and the 3# Frame local stiffness.
-Targets: forward critical speeds 3405 and 5230 rpm, stator local mode 337.6 Hz at 0 rpm.
+Targets: forward critical speeds 3405 and 5230 rpm, stator local mode 337.6 Hz at 0 rpm, and
+the order of the modes (paper Fig. 14b: near the first critical Disk 2 vibrates more than Disk 1,
+near the second the reverse). Without the last target the fit lands on the mirror solution
+(a 10 mm Disk 1 span whose mode comes first).
 Run ``python -m sim.calibrate`` to reproduce the numbers in the default rig file.
 """
 
@@ -18,6 +21,18 @@ from .model import build_model
 
 TARGET_CRITICALS_RPM = (3405.0, 5230.0)
 TARGET_STATOR_MODE_HZ = 337.6
+# the dominant disk must vibrate at least this much more than the other at its critical
+# (chosen: clearly dominant, reachable together with the two critical speeds)
+MODE_ORDER_MARGIN = (1.5, 1.15)
+
+
+def mode_order(m, crit: list[float] | None = None) -> tuple[float, float]:
+    """Disk 2 / Disk 1 unbalance response at the 1st critical, Disk 1 / Disk 2 at the 2nd."""
+    crit = (list(modal.critical_speeds(m) if crit is None else crit) + [np.nan, np.nan])[:2]
+    if not np.isfinite(crit).all():
+        return 0.0, 0.0
+    _, a = modal.unbalance_response(m, np.array(crit), stations=("disk1", "disk2"))
+    return a["disk2"][0] / a["disk1"][0], a["disk1"][1] / a["disk2"][1]
 
 
 def _apply(cfg: dict, p: np.ndarray) -> dict:
@@ -33,8 +48,12 @@ def residuals(cfg: dict) -> np.ndarray:
     m = build_model(cfg)
     crit = modal.critical_speeds(m)
     crit = (crit + [np.inf, np.inf])[:2]
+    s1, s2 = mode_order(m, crit)
+    # one-sided: zero once the right disk dominates by the margin
+    order = [0.05 * max(0.0, np.log(MODE_ORDER_MARGIN[0] / max(s1, 1e-9))),
+             0.05 * max(0.0, np.log(MODE_ORDER_MARGIN[1] / max(s2, 1e-9)))]
     return np.array([crit[0] / TARGET_CRITICALS_RPM[0] - 1, crit[1] / TARGET_CRITICALS_RPM[1] - 1,
-                     modal.stator_mode(m) / TARGET_STATOR_MODE_HZ - 1])
+                     modal.stator_mode(m) / TARGET_STATOR_MODE_HZ - 1, *order])
 
 
 def calibrate(cfg: dict, verbose: bool = True) -> dict:
@@ -47,7 +66,7 @@ def calibrate(cfg: dict, verbose: bool = True) -> dict:
             print("  x =", np.round(p0 * x, 7), "residual =", np.round(r, 5), flush=True)
         return r
 
-    sol = least_squares(fun, np.ones(4), diff_step=2e-3, xtol=1e-6, ftol=1e-6)
+    sol = least_squares(fun, np.ones(4), bounds=([0.7] * 4, [1.4] * 4), diff_step=2e-3, xtol=1e-6, ftol=1e-6)
     return _apply(cfg, p0 * sol.x)
 
 
@@ -72,14 +91,17 @@ PAPER_SIDEBANDS_SUPPORT3_5600 = (0.522, 0.597)   # f_M − f_r, f_M + f_r relati
 def line_ratios(x: np.ndarray, fs: float, rpm: float, *, f_m_band=(327.0, 348.0),
                 cage_ratio: float | None = None, rollers: int = 14) -> dict:
     """1X amplitude and the f_M line (largest peak in ``f_m_band``, Hz) with its sidebands
-    f_M ± f_r, from a Hann-windowed amplitude spectrum of a steady-speed record (peak units).
+    f_M ± f_r, from a Hann-windowed amplitude spectrum of a steady-speed record (peak units);
+    ``x`` of shape (records, n): the power-averaged spectrum of consecutive records (a chaotic
+    response's bins scatter like noise: one record's sideband reads ±5 dB).
     Bins within 1.5 Hz of an order n·f_r are not taken as f_M, nor (with ``cage_ratio``)
     bins within 1.5 Hz of a roller-pass combination m·f_r + n·Z·f_c (|m| ≤ 12, |n| ≤ 3):
     those lines are locked to speed, f_M is not."""
-    x = np.asarray(x, float) - np.mean(x)
-    n = len(x)
+    x = np.atleast_2d(np.asarray(x, float))
+    x = x - x.mean(axis=1, keepdims=True)
+    n = x.shape[1]
     w = np.hanning(n)
-    X = np.abs(np.fft.rfft(x * w)) * 2.0 / w.sum()
+    X = np.sqrt(np.mean(np.abs(np.fft.rfft(x * w, axis=1)) ** 2, axis=0)) * 2.0 / w.sum()
     f = np.fft.rfftfreq(n, 1.0 / fs)
     fr = rpm / 60.0
 
@@ -107,22 +129,29 @@ def line_ratios(x: np.ndarray, fs: float, rpm: float, *, f_m_band=(327.0, 348.0)
 
 def nonlinear_ratios(cfg: dict, rpm: float, *, duration: float = 2.0, settle: float = 1.0,
                      stations=("disk1", "disk2", "support3", "frame3"), axis: str = "y",
-                     f_m_band=(327.0, 348.0)) -> dict:
-    """Steady run at ``rpm`` and the f_M line ratios at each station (paper Fig. 18)."""
+                     f_m_band=(327.0, 348.0), records: int = 1) -> dict:
+    """Steady run at ``rpm`` and the f_M line ratios at each station (paper Fig. 18), from
+    ``records`` consecutive records of ``duration`` s (power-averaged spectra)."""
     from .simulate import Profile, Simulator
 
     sim = Simulator(cfg)
-    res = sim.run(Profile.constant(rpm, duration), settle=settle)
+    res = sim.run(Profile.constant(rpm, duration * records), settle=settle)
     out = result_ratios(sim, res, rpm, float(cfg["sim"]["fs"]), stations=stations, axis=axis,
-                        f_m_band=f_m_band)
+                        f_m_band=f_m_band, records=records)
     out["contact_fraction"] = float(res.contact.mean())
     return out
 
 
 def result_ratios(sim, res, rpm: float, fs: float, *, stations=("disk1", "disk2", "support3", "frame3"),
-                  axis: str = "y", f_m_band=(327.0, 348.0)) -> dict:
-    """``line_ratios`` of each station of a steady run, skipping that rig's roller-pass lines."""
+                  axis: str = "y", f_m_band=(327.0, 348.0), records: int = 1) -> dict:
+    """``line_ratios`` of each station of a steady run (split into ``records`` equal
+    records), skipping that rig's roller-pass lines."""
     crb = sim.model.crb
     kw = {"cage_ratio": crb.cage_ratio, "rollers": crb.rollers} if crb is not None else {}
-    return {s: line_ratios(res.y[f"{s}_{axis}"], fs, rpm, f_m_band=f_m_band, **kw)
-            for s in stations if f"{s}_{axis}" in res.y}
+    out = {}
+    for s in stations:
+        if f"{s}_{axis}" in res.y:
+            y = res.y[f"{s}_{axis}"]
+            m = len(y) // records
+            out[s] = line_ratios(y[: m * records].reshape(records, m), fs, rpm, f_m_band=f_m_band, **kw)
+    return out

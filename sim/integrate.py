@@ -87,11 +87,41 @@ def _factor(h, M, K, D, P, Fg, By, Bz):
 
 
 @njit(cache=True, fastmath=True)
+def _solve4(A, b, out):
+    """out = A⁻¹ b for a 4×4 A (Gaussian elimination, partial pivoting; A and b are
+    overwritten): the bearing's Newton system, without LAPACK's call overhead."""
+    n = 4
+    for c in range(n):
+        p = c
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > abs(A[p, c]):
+                p = i
+        if p != c:
+            for k in range(n):
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+            b[c], b[p] = b[p], b[c]
+        inv = 1.0 / A[c, c]
+        for i in range(c + 1, n):
+            m = A[i, c] * inv
+            if m != 0.0:
+                for k in range(c, n):
+                    A[i, k] -= m * A[c, k]
+                b[i] -= m * b[c]
+    for i in range(n - 1, -1, -1):
+        acc = b[i]
+        for k in range(i + 1, n):
+            acc -= A[i, k] * out[k]
+        out[i] = acc / A[i, i]
+
+
+@njit(cache=True, fastmath=True)
 def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
-          Br, rub, defect, qn, vn, an, f, J, F, R):
+          Br, rub, defect, qn, vn, an, f, J, F, R, fg):
     """One Newmark step of length h to time t1, with the CRB law if ``use_crb`` (else the
     bearing is open) and the rub contact when ``rub[0]`` > 0 (:func:`_rub_load`).
+    ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch. ``fg``: a guess of the
+    bearing force (the previous step's) to start Newton from x_lin + W fg.
     Returns (g, newton iterations, θ, rub contact 0/1); g = −1 when the law is off."""
     n = q.shape[0]
     a0 = 1.0 / (BETA * h * h)
@@ -119,18 +149,36 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     for i in range(4):
         f[i] = 0.0
     if use_crb:
-        xlin = P @ qn
-        x = xlin.copy()
-        rel = np.zeros(4)
-        xd = np.zeros(4)
-        x0 = P @ q
+        # scratch rows of J below its 4×4 Jacobian (no allocation in the hot loop)
+        A = J[4:8]
+        xlin, x, rel, xd, x0, xv0, xa0, dx, r = J[8], J[9], J[10], J[11], J[12], J[13], J[14], J[15], J[16]
         # Newmark: ẋ₁ = a₁(x₁ − x₀) − a₄ẋ₀ − a₅ẍ₀, linear in x₁
-        xv0 = P @ v
-        xa0 = P @ a
+        for i in range(4):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for k in range(n):
+                s0 += P[i, k] * qn[k]
+                s1 += P[i, k] * q[k]
+                s2 += P[i, k] * v[k]
+                s3 += P[i, k] * a[k]
+            xlin[i] = s0
+            x0[i] = s1
+            xv0[i] = s2
+            xa0[i] = s3
+            dx[i] = 0.0
+        guessed = False
+        for i in range(4):
+            acc = xlin[i]
+            for k in range(4):
+                acc += W[i, k] * fg[k]
+                if fg[k] != 0.0:
+                    guessed = True
+            x[i] = acc
         c_eff = _c_eff(w, clearance, cage_ratio, centr)
         cage = cage0 + cage_ratio * th
         lam = 1.0
-        dx = np.zeros(4)
         # Newton on r(x) = x − x_lin − W f(x) with backtracking on |r|; once a step is
         # below tolerance the loop evaluates f at the final x and stops
         rnorm = 0.0
@@ -144,10 +192,17 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
             g = _crb(rel, xd, damp, a1, cage, c_eff, nroll, xk, h2, kslice, defect, f, J)
             if converged:
                 break
-            r = x - xlin - W @ f
-            rn = np.max(np.abs(r))
+            rn = 0.0
+            for i in range(4):
+                acc = x[i] - xlin[i]
+                for k in range(4):
+                    acc -= W[i, k] * f[k]
+                r[i] = acc
+                if abs(acc) > rn:
+                    rn = abs(acc)
             if it == 0:
-                if g <= 0.0:
+                # from x_lin out of contact the answer is f = 0 (from a guess, Newton finds it)
+                if g <= 0.0 and not guessed:
                     break
                 rnorm = rn
             elif rn > rnorm:
@@ -160,11 +215,18 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
             rnorm = rn
             if rn < 1e-14:
                 break
-            A = np.eye(4) - W @ J
-            dx = np.linalg.solve(A, r)
+            for i in range(4):
+                for k in range(4):
+                    acc = -W[i, 0] * J[0, k] - W[i, 1] * J[1, k] - W[i, 2] * J[2, k] - W[i, 3] * J[3, k]
+                    A[i, k] = acc + (1.0 if i == k else 0.0)
+            _solve4(A, r, dx)
             lam = 1.0
-            x -= dx
-            converged = np.max(np.abs(dx)) < 1e-14
+            step = 0.0
+            for i in range(4):
+                x[i] -= dx[i]
+                if abs(dx[i]) > step:
+                    step = abs(dx[i])
+            converged = step < 1e-14
         for i in range(n):
             acc = 0.0
             for k in range(4):
@@ -236,6 +298,25 @@ def _event_g(x, xoff, cage, c_eff, nroll, xk, h2, kslice, defect, f, J):
 
 
 @njit(cache=True)
+def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio, clearance, centr,
+               nroll, xk, h2, kslice, defect, f, J, xs, zero4):
+    """The event function at the fraction sm of a trial step, on the cubic Hermite
+    interpolant of the bearing coordinates (xs, zero4: scratch)."""
+    s2 = sm * sm
+    s3 = s2 * sm
+    h00 = 2 * s3 - 3 * s2 + 1
+    h10 = s3 - 2 * s2 + sm
+    h01 = -2 * s3 + 3 * s2
+    h11 = s3 - s2
+    for i in range(4):
+        xs[i] = h00 * x0[i] + h10 * h * xd0[i] + h01 * x1[i] + h11 * h * xd1[i] - xoff[i]
+        zero4[i] = 0.0
+    ws, _, ths = _speed(t + sm * h, tk, wk, thk)
+    return _crb(xs, zero4, 0.0, 0.0, cage0 + cage_ratio * ths, _c_eff(ws, clearance, cage_ratio, centr),
+                nroll, xk, h2, kslice, defect, f, J)
+
+
+@njit(cache=True)
 def _g_at(qv, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
           defect, f, J):
     w, _, th = _speed(t, tk, wk, thk)
@@ -260,8 +341,9 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     method: FROZEN — the contact state of the step start holds for the whole step (the
     classical scheme of paper Fig. 10a); EVENT — a step whose end state differs is split at
     the event time (Fig. 10b); IMPLICIT — the full contact law inside the Newton iteration,
-    no split. ev_t receives the event times (s) up to its length. ``resume`` (length n + 3, or
-    empty) holds [a, ω of the factorisation, contact gap, steps done since t0] to continue a
+    no split. ev_t receives the event times (s) up to its length. ``resume`` (length n + 7, or
+    empty) holds [a, ω of the factorisation, contact gap, steps done since t0, the last
+    bearing force (4)] to continue a
     previous call bit for bit (same t0): read when resume[n] ≥ 0 (else computed from q, v),
     written back at the end.
 
@@ -288,7 +370,10 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     v1 = np.zeros(n)
     acc1 = np.zeros(n)
     f = np.zeros(4)
-    J = np.zeros((4, 4))
+    J = np.zeros((17, 4))   # the CRB's 4×4 Jacobian, then _step's scratch
+    xs4 = np.zeros(4)
+    zero4 = np.zeros(4)
+    fprev = np.zeros(4)     # the last step's bearing force: Newton's starting guess
     F = np.zeros(n)
     R = np.zeros(n)
     # initial acceleration: M a = F − D v − K q + Pᵀ f
@@ -296,11 +381,13 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     _add_load(t0, tk, wk, thk, Fg, By, Bz, U, ph, LD, F)
     w_fact = w0
     step0 = 0
-    if resume.shape[0] == n + 3 and resume[n] >= 0.0:
+    if resume.shape[0] == n + 7 and resume[n] >= 0.0:
         a = resume[:n].copy()
         w_fact = resume[n]
         g_prev = resume[n + 1]
         step0 = int(resume[n + 2])
+        for i in range(4):
+            fprev[i] = resume[n + 3 + i]
         D = C + w_fact * G
     else:
         D = C + w0 * G
@@ -327,7 +414,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         law0 = use_crb and (in0 or method == IMPLICIT)
         g, it, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, law0,
-                             Br, rub, defect, qn, vn, an, f, J, F, R)
+                             Br, rub, defect, qn, vn, an, f, J, F, R, fprev)
         stats[1] += it
         if use_crb and not law0:
             g = _g_at(qn, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
@@ -343,22 +430,34 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                 xd0 = P @ v
                 x1 = P @ qn
                 xd1 = P @ vn
+                # Illinois (regula falsi with halving) on g(s), bracketed by the step's ends;
+                # the same bracket test as bisection, in 5–10 evaluations instead of 30
                 lo = 0.0
                 hi = 1.0
-                for _ in range(50):
-                    sm = 0.5 * (lo + hi)
-                    h00 = 2 * sm**3 - 3 * sm**2 + 1
-                    h10 = sm**3 - 2 * sm**2 + sm
-                    h01 = -2 * sm**3 + 3 * sm**2
-                    h11 = sm**3 - sm**2
-                    xs = h00 * x0 + h10 * h * xd0 + h01 * x1 + h11 * h * xd1
-                    ws, _, ths = _speed(t + sm * h, tk, wk, thk)
-                    gs = _event_g(xs, xoff, cage0 + cage_ratio * ths, _c_eff(ws, clearance, cage_ratio, centr),
-                                  nroll, xk, h2, kslice, defect, f, J)
+                glo = g_prev
+                ghi = g
+                side = 0
+                for _ in range(60):
+                    if (glo > 0.0) == in0 and (ghi > 0.0) != in0 and ghi != glo:
+                        sm = (lo * ghi - hi * glo) / (ghi - glo)
+                        if not (lo < sm < hi):
+                            sm = 0.5 * (lo + hi)
+                    else:
+                        sm = 0.5 * (lo + hi)
+                    gs = _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
+                                    clearance, centr, nroll, xk, h2, kslice, defect, f, J, xs4, zero4)
                     if (gs > 0.0) == in0:
                         lo = sm
+                        glo = gs
+                        if side == -1:
+                            ghi *= 0.5
+                        side = -1
                     else:
                         hi = sm
+                        ghi = gs
+                        if side == 1:
+                            glo *= 0.5
+                        side = 1
                     if hi - lo < 1e-9:
                         break
                 tau = 0.5 * (lo + hi) * h
@@ -370,7 +469,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                         fac_a = _factor(tau, M, K, D, P, Fg, By, Bz)
                         _, it1, _, _ = _step(tau, q, v, a, t + tau, fac_a, P, xoff, tk, wk, thk, U,
                                              ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
-                                             damp, in0, Br, rub, defect, q1, v1, acc1, f, J, F, R)
+                                             damp, in0, Br, rub, defect, q1, v1, acc1, f, J, F, R, fprev)
                         stats[1] += it1
                         fac_r = _factor(h - tau, M, K, D, P, Fg, By, Bz)
                         stats[2] += 2
@@ -382,7 +481,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                     # ... part 2 to the step end in the new state
                     g, it2, _, rb = _step(hr, qs, vs, as_, t1, fac_r, P, xoff, tk, wk, thk, U, ph, LD,
                                           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp,
-                                          not in0, Br, rub, defect, qn, vn, an, f, J, F, R)
+                                          not in0, Br, rub, defect, qn, vn, an, f, J, F, R, fprev)
                     stats[1] += it2
                     if in0:
                         g = _g_at(qn, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
@@ -395,7 +494,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                             g, it3, _, rb = _step(hr, qs, vs, as_, t1, fac_r, P, xoff, tk, wk, thk,
                                                   U, ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio,
                                                   cage0, centr, damp, True, Br, rub, defect, qn, vn, an, f,
-                                                  J, F, R)
+                                                  J, F, R, fprev)
                             stats[1] += it3
                 # else: the event sits at the step end; the next step starts in the new state
             if n_ev < ev_t.shape[0]:
@@ -406,6 +505,8 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         v, vn = vn, v
         a, an = an, a
         g_prev = g
+        for i in range(4):
+            fprev[i] = f[i]
         if (step + 1) % decim == 0 and k_out < nout:
             for r in range(no):
                 sy = 0.0
@@ -423,9 +524,11 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
             progress[0] = step
     if progress.shape[0] > 0:
         progress[0] = nsteps
-    if resume.shape[0] == n + 3:
+    if resume.shape[0] == n + 7:
         resume[:n] = a
         resume[n] = w_fact
         resume[n + 1] = g_prev
         resume[n + 2] = step0 + nsteps
+        for i in range(4):
+            resume[n + 3 + i] = fprev[i]
     return Y, V, contact, FB, stats, q, v
