@@ -325,7 +325,28 @@ class Rub(Fault):
 # ---------------------------------------------------------------- stiffness faults
 
 @dataclass(frozen=True)
-class SupportLooseness(Fault):
+class _StiffnessLoss(Fault):
+    """Base of the faults that scale a stiffness of the rig's config by ``stiffness_scale``
+    (a field of each subclass): its check, severity 1 − scale, and the reduced-model update
+    of :func:`_stiffness_applier`."""
+
+    modifies_config = True
+
+    def __post_init__(self):
+        super().__post_init__()
+        self._check("stiffness_scale", math.isfinite(self.stiffness_scale) and 0 < self.stiffness_scale,
+                    "must be > 0")
+
+    @property
+    def severity(self) -> float:
+        return 1.0 - self.stiffness_scale
+
+    def bind(self, sim, *, built_in):
+        return _stiffness_applier(sim, self, built_in)
+
+
+@dataclass(frozen=True)
+class SupportLooseness(_StiffnessLoss):
     """A loosened support: the stiffness K of ``support`` (Table 1, housing to frame)
     scaled by ``stiffness_scale`` < 1, as loose bolts or a cracked pedestal give (the
     linear part of pedestal looseness; the bilinear lift-off of a loose foot is not
@@ -335,31 +356,18 @@ class SupportLooseness(Fault):
     stiffness_scale: float = 0.5
 
     TYPE = "support_looseness"
-    modifies_config = True
-
-    def __post_init__(self):
-        super().__post_init__()
-        self._check("stiffness_scale", math.isfinite(self.stiffness_scale) and 0 < self.stiffness_scale,
-                    "must be > 0")
-
-    @property
-    def severity(self) -> float:
-        return 1.0 - self.stiffness_scale
 
     def modify(self, cfg: dict) -> None:
         if self.support not in cfg or not isinstance(cfg[self.support], dict) or "stiffness" not in cfg[self.support]:
             raise ValueError(f"fault support_looseness: support {self.support!r} is not in the rig")
         cfg[self.support]["stiffness"] = float(cfg[self.support]["stiffness"] * self.stiffness_scale)
 
-    def bind(self, sim, *, built_in):
-        return _stiffness_applier(sim, self, built_in)
-
     def truth_frequency_hz(self, cfg, f_r_hz):
         return f_r_hz
 
 
 @dataclass(frozen=True)
-class FrameCrack(Fault):
+class FrameCrack(_StiffnessLoss):
     """A crack in ``frame`` (3# Frame): its local stiffness scaled by ``stiffness_scale``
     < 1 (``stator.frameN.stiffness_scale``, the config key the paper's 1.21 stiffening
     uses). The frame's local mode, f_M, falls about as √scale; the paper's mechanism then
@@ -368,25 +376,12 @@ class FrameCrack(Fault):
     stiffness_scale: float = 0.8
 
     TYPE = "frame_crack"
-    modifies_config = True
-
-    def __post_init__(self):
-        super().__post_init__()
-        self._check("stiffness_scale", math.isfinite(self.stiffness_scale) and 0 < self.stiffness_scale,
-                    "must be > 0")
-
-    @property
-    def severity(self) -> float:
-        return 1.0 - self.stiffness_scale
 
     def modify(self, cfg: dict) -> None:
         fr = cfg.get("stator", {}).get(self.frame)
         if not isinstance(fr, dict):
             raise ValueError(f"fault frame_crack: frame {self.frame!r} is not in the rig's stator")
         fr["stiffness_scale"] = float(fr["stiffness_scale"] * self.stiffness_scale)
-
-    def bind(self, sim, *, built_in):
-        return _stiffness_applier(sim, self, built_in)
 
     def truth_frequency_hz(self, cfg, f_r_hz):
         return stator_mode_hz(cfg, 60.0 * f_r_hz, frame=self.frame)
