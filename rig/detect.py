@@ -251,6 +251,13 @@ def _leakage(fr: _Frame, i: int, span: int = 40) -> bool:
     return bool(np.max(fr.amp[lo:hi] * env) * 2.0 > fr.amp[i])
 
 
+def local_maxima(amp: np.ndarray) -> np.ndarray:
+    """Bins not below either neighbour (the end bins never)."""
+    peak = np.zeros(len(amp), bool)
+    peak[1:-1] = (amp[1:-1] >= amp[:-2]) & (amp[1:-1] >= amp[2:])
+    return peak
+
+
 def _on_zone(f_hz: float, zones) -> bool:
     """Is the frequency inside a speed-locked zone?"""
     lo, hi = zones
@@ -441,8 +448,7 @@ def _analyse(fr: _Frame, f_m_hint: float | None, p: DetectParams) -> dict:
     t_line = threshold(m, p.pfa, p.floor_bins, enbw)
     out["threshold_db"] = 10.0 * math.log10(t_line)
     snr = fr.snr
-    peak = np.zeros(n_bins, bool)
-    peak[1:-1] = (fr.amp[1:-1] >= fr.amp[:-2]) & (fr.amp[1:-1] >= fr.amp[2:])
+    peak = local_maxima(fr.amp)
     cand = np.nonzero(sel & peak & (snr > t_line))[0]
     cand = cand[np.argsort(snr[cand])[::-1]][:5]
     if cand.size == 0:

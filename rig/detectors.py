@@ -206,8 +206,7 @@ def fm_margin(x, fs: float, f_r, angle_rad, params: DetectParams
     t_sb = detect.threshold(3, params.pfa_sideband, params.floor_bins, enbw)
     # the strongest unlocked local maximum that is not window leakage of a stronger line (a
     # skirt bin of a strong 2X is no evidence of a line; the main path rejects it too)
-    peak = np.zeros(len(fr.amp), bool)
-    peak[1:-1] = (fr.amp[1:-1] >= fr.amp[:-2]) & (fr.amp[1:-1] >= fr.amp[2:])
+    peak = detect.local_maxima(fr.amp)
     idx = np.nonzero(sel & peak)[0] if (sel & peak).any() else np.nonzero(sel)[0]
     ranked = idx[np.argsort(fr.snr[idx])[::-1]][:64]
     i = next((int(j) for j in ranked if not detect._leakage(fr, int(j))), int(ranked[-1]))
