@@ -168,13 +168,11 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
             xv0[i] = s2
             xa0[i] = s3
             dx[i] = 0.0
-        guessed = False
+        guessed = fg[0] != 0.0 or fg[1] != 0.0 or fg[2] != 0.0 or fg[3] != 0.0
         for i in range(4):
             acc = xlin[i]
             for k in range(4):
                 acc += W[i, k] * fg[k]
-                if fg[k] != 0.0:
-                    guessed = True
             x[i] = acc
         c_eff = _c_eff(w, clearance, cage_ratio, centr)
         cage = cage0 + cage_ratio * th
