@@ -82,10 +82,15 @@ def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice,
             half_len = abs(xk[k])
     g = -1.0e9
     two_pi = 2.0 * np.pi
+    # roller azimuths φ_j = cage + 2πj/Z by the angle-addition recurrence: 4 trigonometric
+    # calls instead of 2Z (rounding grows by ~Z ulp, 1e-15)
+    c = np.cos(cage_angle)
+    s = np.sin(cage_angle)
+    cz = np.cos(two_pi / nroll)
+    sz = np.sin(two_pi / nroll)
     for j in range(nroll):
-        phi = cage_angle + two_pi * j / nroll
-        c = np.cos(phi)
-        s = np.sin(phi)
+        if j > 0:
+            c, s = c * cz - s * sz, s * cz + c * sz
         d = x[0] * c + x[1] * s - c_eff
         psi = x[3] * c - x[2] * s
         bound = d + half_len * abs(psi)
@@ -142,11 +147,17 @@ def crb_force_defect(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, 
             half_len = abs(xk[k])
     g = -1.0e9
     two_pi = 2.0 * np.pi
+    # roller azimuths φ_j = cage + 2πj/Z by the angle-addition recurrence: 4 trigonometric
+    # calls instead of 2Z (rounding grows by ~Z ulp, 1e-15)
+    c = np.cos(cage_angle)
+    s = np.sin(cage_angle)
+    cz = np.cos(two_pi / nroll)
+    sz = np.sin(two_pi / nroll)
     for j in range(nroll):
-        phi = cage_angle + two_pi * j / nroll
-        c = np.cos(phi)
-        s = np.sin(phi)
+        if j > 0:
+            c, s = c * cz - s * sz, s * cz + c * sz
         d = x[0] * c + x[1] * s - c_eff
+        phi = cage_angle + two_pi * j / nroll
         du = ((phi - defect[0] + np.pi) % two_pi - np.pi)
         if abs(du) < defect[1]:
             e = (defect[1] - abs(du)) * defect[4]        # w/2 − |u| (m)

@@ -10,8 +10,12 @@ a 4×4 Newton problem: x = x_lin + W f(x) with W = P S Pᵀ, S = (K + a₀M + a�
 Event function g(x, φ_c) = largest roller-slice interference (sim.bearing): contact begins
 when g crosses 0 upward, ends when it crosses downward. With ``event=True`` a step in which
 g changes sign is split at the event time τ*, located on the cubic Hermite interpolant of
-(x, ẋ) over the trial step ("Contact begins" / "Contact ends"); the two parts are then
-integrated with their own step lengths. ``event=False`` is classical Newmark.
+(x, ẋ) over the trial step ("Contact begins" / "Contact ends"). Part 1 (old state, to τ*)
+is read off that interpolant; part 2 (new state, τ* to the step end) is one step of the
+regular length h from τ*, read back at the step end on its own interpolant — so a split
+needs no refactorisation (two per event, 16 µs each, were a third of the run time).
+Interpolation is O(h⁴) against Newmark's O(h³) local error; the convergence study
+(bench/bench_convergence.py) shows what it costs. ``event=False`` is classical Newmark.
 
 Ω(t) is piecewise linear in time; the shaft angle θ(t) is its exact integral, so ramps are
 exact. The gyroscopic coefficient in the implicit matrix is refreshed when Ω moved by more
@@ -76,14 +80,19 @@ def _add_load(t, tk, wk, thk, base, By, Bz, U, ph, LD, out):
 
 @njit(cache=True)
 def _factor(h, M, K, D, P, Fg, By, Bz):
-    """S = (K + a₀M + a₁D)⁻¹ and the products the step needs: SPᵀ, W = P S Pᵀ, SM, SD,
+    """S = (K + a₀M + a₁D)⁻¹ and the products the step needs: SPᵀ, W = P S Pᵀ, [SM | SD],
     S·Fg and S·B of each unbalance direction (so the load costs O(n) per step)."""
     a0 = 1.0 / (BETA * h * h)
     a1 = GAMMA / (BETA * h)
     S = np.linalg.inv(K + a0 * M + a1 * D)
     SP = S @ P.T
     W = P @ SP
-    return (S, SP, W, S @ M, S @ D, S @ Fg, By @ S.T, Bz @ S.T)
+    # [SM | SD] side by side: the step's predictor is one contiguous row per DOF, which the
+    # compiler vectorises (two separate n × n products ran 5× slower)
+    SMD = np.empty((S.shape[0], 2 * S.shape[0]))
+    SMD[:, :S.shape[0]] = S @ M
+    SMD[:, S.shape[0]:] = S @ D
+    return (S, SP, W, SMD, S @ Fg, By @ S.T, Bz @ S.T)
 
 
 @njit(cache=True, fastmath=True)
@@ -117,7 +126,7 @@ def _solve4(A, b, out):
 @njit(cache=True, fastmath=True)
 def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
-          Br, rub, defect, qn, vn, an, f, J, F, R, fg):
+          Br, rub, defect, qn, vn, an, f, J, FR, fg):
     """One Newmark step of length h to time t1, with the CRB law if ``use_crb`` (else the
     bearing is open) and the rub contact when ``rub[0]`` > 0 (:func:`_rub_load`).
     ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch. ``fg``: a guess of the
@@ -130,20 +139,20 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     a1 = GAMMA / (BETA * h)
     a4 = GAMMA / BETA - 1.0
     a5 = h * (GAMMA / (2.0 * BETA) - 1.0)
-    S, SP, W, SM, SD, SFg, SBy, SBz = fac
-    # q_lin = S F(t1) + SM (a0 q + a2 v + a3 a) + SD (a1 q + a4 v + a5 a)
+    S, SP, W, SMD, SFg, SBy, SBz = fac
+    # q_lin = S F(t1) + [SM | SD] [a0 q + a2 v + a3 a ; a1 q + a4 v + a5 a]
     w, th = _add_load(t1, tk, wk, thk, SFg, SBy, SBz, U, ph, LD, qn)
     for i in range(n):
-        F[i] = a0 * q[i] + a2 * v[i] + a3 * a[i]      # F, R: scratch for the two predictors
-        R[i] = a1 * q[i] + a4 * v[i] + a5 * a[i]
+        FR[i] = a0 * q[i] + a2 * v[i] + a3 * a[i]      # FR: scratch for the stacked predictor
+        FR[n + i] = a1 * q[i] + a4 * v[i] + a5 * a[i]
     for i in range(n):
-        acc = qn[i]
-        for k in range(n):
-            acc += SM[i, k] * F[k] + SD[i, k] * R[k]
-        qn[i] = acc
+        acc = 0.0
+        for k in range(2 * n):
+            acc += SMD[i, k] * FR[k]
+        qn[i] += acc
     in_rub = 0
     if rub[0] > 0.0:
-        in_rub = _rub_load(h, q, v, a, w, S, Br, rub, qn, F)
+        in_rub = _rub_load(h, q, v, a, w, S, Br, rub, qn, FR)
     g = -1.0
     iters = 0
     for i in range(4):
@@ -251,6 +260,21 @@ def _rub_load(h, q, v, a, w, S, Br, rub, qn, F):
     h √(k/m) ≪ 1 (0.04 at k = 10⁷ N/m, 10 kg, 25.6 kHz). F: scratch (length n).
     Returns 1 while in contact."""
     n = q.shape[0]
+    if _rub_force(q, v, a, h, w, Br, rub, F) == 0:
+        return 0
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += S[i, k] * F[k]
+        qn[i] += acc
+    return 1
+
+
+@njit(cache=True, fastmath=True)
+def _rub_force(q, v, a, h, w, Br, rub, F):
+    """The rub's generalised force (into F, length n) at the state q + h v + h²/2 a,
+    v + h a (h = 0: at q, v); returns 1 in contact, else 0 (F untouched)."""
+    n = q.shape[0]
     ry = -rub[3]
     rz = -rub[4]
     vy = 0.0
@@ -275,24 +299,50 @@ def _rub_load(h, q, v, a, w, S, Br, rub, qn, F):
     fz = -fn * (nz + sg * rub[2] * ny)
     for i in range(n):
         F[i] = Br[0, i] * fy + Br[1, i] * fz
+    return 1
+
+
+@njit(cache=True, fastmath=True)
+def _hermite(sm, h, y0, d0, y1, d1, out):
+    """out = the cubic Hermite interpolant of (y, dy/dt) over a step of length h at the
+    fraction sm."""
+    s2 = sm * sm
+    s3 = s2 * sm
+    h00 = 2 * s3 - 3 * s2 + 1
+    h10 = (s3 - 2 * s2 + sm) * h
+    h01 = -2 * s3 + 3 * s2
+    h11 = (s3 - s2) * h
+    for i in range(out.shape[0]):
+        out[i] = h00 * y0[i] + h10 * d0[i] + h01 * y1[i] + h11 * d1[i]
+
+
+@njit(cache=True, fastmath=True)
+def _eom_acc(t, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F, R, out):
+    """The acceleration the equation of motion gives at (t, q, v) with the bearing force f:
+    out = M⁻¹ (F(t) + Pᵀ f + f_rub(q, v) − D v − K q). F, R: scratch (length n)."""
+    n = q.shape[0]
+    w, _ = _add_load(t, tk, wk, thk, Fg, By, Bz, U, ph, LD, F)
+    if rub[0] > 0.0 and _rub_force(q, v, v, 0.0, w, Br, rub, R) == 1:
+        for i in range(n):
+            F[i] += R[i]
+    for i in range(n):
+        acc = F[i]
+        for k in range(4):
+            acc += P[k, i] * f[k]
+        for k in range(n):
+            acc -= D[i, k] * v[k] + K[i, k] * q[k]
+        R[i] = acc
     for i in range(n):
         acc = 0.0
         for k in range(n):
-            acc += S[i, k] * F[k]
-        qn[i] += acc
-    return 1
+            acc += Minv[i, k] * R[k]
+        out[i] = acc
 
 
 @njit(cache=True)
 def _c_eff(w, clearance, cage_ratio, centr):
     """Clearance plus the centrifugal gap; centr = (roller mass, d_m, K Δl^(8/9), slices)."""
     return clearance + _centrifugal_gap(w, cage_ratio, centr[0], centr[1], centr[2], centr[3])
-
-
-@njit(cache=True)
-def _event_g(x, xoff, cage, c_eff, nroll, xk, h2, kslice, defect, f, J):
-    rel = x - xoff
-    return _crb(rel, np.zeros(4), 0.0, 0.0, cage, c_eff, nroll, xk, h2, kslice, defect, f, J)
 
 
 @njit(cache=True)
@@ -314,18 +364,28 @@ def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
                 nroll, xk, h2, kslice, defect, f, J)
 
 
-@njit(cache=True)
-def _g_at(qv, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
-          defect, f, J):
+@njit(cache=True, fastmath=True)
+def _law_at(qv, vv, damp, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
+            centr, defect, f, J, rel, xd):
+    """The bearing law at the reduced state (qv, vv) at time t: force into f (slice damping
+    ``damp``, 0 for the event function alone), returns g. rel, xd: scratch (4)."""
+    n = qv.shape[0]
     w, _, th = _speed(t, tk, wk, thk)
-    return _event_g(P @ qv, xoff, cage0 + cage_ratio * th, _c_eff(w, clearance, cage_ratio, centr),
-                    nroll, xk, h2, kslice, defect, f, J)
+    for i in range(4):
+        sq = 0.0
+        sv = 0.0
+        for k in range(n):
+            sq += P[i, k] * qv[k]
+            sv += P[i, k] * vv[k]
+        rel[i] = sq - xoff[i]
+        xd[i] = sv
+    return _crb(rel, xd, damp, 0.0, cage0 + cage_ratio * th, _c_eff(w, clearance, cage_ratio, centr),
+                nroll, xk, h2, kslice, defect, f, J)
 
 
 FROZEN, EVENT, IMPLICIT = 0, 1, 2   # contact-state handling within a step
-# Shortest part of a split step, as a share of h: a Newmark step of length τ amplifies the
-# round-off of q in the acceleration by 1/τ², so events closer than this to a step boundary
-# are taken at the boundary (onset-time error ≤ MIN_SPLIT·h = 0.4 µs at 25.6 kHz).
+# Events closer than MIN_SPLIT·h to a step boundary are taken at the boundary: the split's
+# look-ahead step would buy an onset-time shift ≤ MIN_SPLIT·h = 0.4 µs at 25.6 kHz.
 MIN_SPLIT = 1e-2
 
 
@@ -369,14 +429,19 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     acc1 = np.zeros(n)
     f = np.zeros(4)
     J = np.zeros((17, 4))   # the CRB's 4×4 Jacobian, then _step's scratch
+    q2 = np.zeros(n)        # the look-ahead step of a split (see the event branch below)
+    v2 = np.zeros(n)
+    acc2 = np.zeros(n)
     xs4 = np.zeros(4)
     zero4 = np.zeros(4)
+    rel4 = np.zeros(4)
+    xd4 = np.zeros(4)
     fprev = np.zeros(4)     # the last step's bearing force: Newton's starting guess
     F = np.zeros(n)
     R = np.zeros(n)
-    # initial acceleration: M a = F − D v − K q + Pᵀ f
+    FR = np.zeros(2 * n)    # the step's scratch
+    Minv = np.linalg.inv(M)
     w0, _, th0 = _speed(t0, tk, wk, thk)
-    _add_load(t0, tk, wk, thk, Fg, By, Bz, U, ph, LD, F)
     w_fact = w0
     step0 = 0
     if resume.shape[0] == n + 7 and resume[n] >= 0.0:
@@ -391,10 +456,10 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         D = C + w0 * G
         g_prev = -1.0
         if use_crb:
-            g_prev = _g_at(q, t0, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
-                           cage0, centr, defect, f, J)
-            F += P.T @ f
-        a = np.linalg.solve(M, F - D @ v - K @ q)
+            g_prev = _law_at(q, v, 0.0, t0, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                             cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+        a = np.zeros(n)
+        _eom_acc(t0, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F, R, a)
     fac = _factor(h, M, K, D, P, Fg, By, Bz)
     stats[2] += 1
     k_out = 0
@@ -412,11 +477,11 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         law0 = use_crb and (in0 or method == IMPLICIT)
         g, it, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, law0,
-                             Br, rub, defect, qn, vn, an, f, J, F, R, fprev)
+                             Br, rub, defect, qn, vn, an, f, J, FR, fprev)
         stats[1] += it
         if use_crb and not law0:
-            g = _g_at(qn, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
-                      centr, defect, f, J)
+            g = _law_at(qn, qn, 0.0, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
+                        cage0, centr, defect, f, J, rel4, xd4)
             for i in range(4):
                 f[i] = 0.0
         if use_crb and (g > 0.0) != in0:
@@ -462,38 +527,55 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                 t_ev = t + tau
                 if tau <= (1.0 - MIN_SPLIT) * h:
                     if tau > MIN_SPLIT * h:
-                        # part 1 up to the event in the old state ...
+                        # part 1, to the event in the old state: the trial step's own cubic
+                        # Hermite interpolant (the one τ* was found on); g = 0 there, so the
+                        # bearing carries no force and the equation of motion gives ẍ
                         stats[3] += 1
-                        fac_a = _factor(tau, M, K, D, P, Fg, By, Bz)
-                        _, it1, _, _ = _step(tau, q, v, a, t + tau, fac_a, P, xoff, tk, wk, thk, U,
-                                             ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
-                                             damp, in0, Br, rub, defect, q1, v1, acc1, f, J, F, R, fprev)
-                        stats[1] += it1
-                        fac_r = _factor(h - tau, M, K, D, P, Fg, By, Bz)
-                        stats[2] += 2
-                        qs, vs, as_, hr = q1, v1, acc1, h - tau
+                        _hermite(tau / h, h, q, v, qn, vn, q1)
+                        _hermite(tau / h, h, v, a, vn, an, v1)
+                        _eom_acc(t + tau, q1, v1, zero4, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD,
+                                 Br, rub, F, R, acc1)
+                        # part 2, in the new state: a whole step h from the event, with the
+                        # factorisation at hand, read back at t1 on its interpolant (a step of
+                        # h − τ would need its own factorisation, ~16 µs, at every event)
+                        law = not in0
+                        for _ in range(2):
+                            _, it2, _, rb = _step(h, q1, v1, acc1, t + tau + h, fac, P, xoff, tk, wk, thk, U,
+                                                  ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
+                                                  centr, damp, law, Br, rub, defect, q2, v2, acc2, f, J, FR,
+                                                  fprev)
+                            stats[1] += it2
+                            _hermite(1.0 - tau / h, h, q1, v1, q2, v2, qn)
+                            _hermite(1.0 - tau / h, h, v1, acc1, v2, acc2, vn)
+                            g = _law_at(qn, vn, damp, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice,
+                                        clearance, cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+                            if law or g <= 0.0:
+                                break
+                            # contact ended and began again before t1 (a roller passing): part 2
+                            # with the full law, never an unresisted penetration
+                            law = True
+                        if not law:
+                            for i in range(4):
+                                f[i] = 0.0
+                        _eom_acc(t1, qn, vn, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F,
+                                 R, an)
                     else:
-                        # the state changed right at the step start: the whole step is "part 2"
-                        fac_r = fac
-                        qs, vs, as_, hr = q, v, a, h
-                    # ... part 2 to the step end in the new state
-                    g, it2, _, rb = _step(hr, qs, vs, as_, t1, fac_r, P, xoff, tk, wk, thk, U, ph, LD,
-                                          nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp,
-                                          not in0, Br, rub, defect, qn, vn, an, f, J, F, R, fprev)
-                    stats[1] += it2
-                    if in0:
-                        g = _g_at(qn, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
-                                  cage0, centr, defect, f, J)
-                        for i in range(4):
-                            f[i] = 0.0
-                        if g > 0.0:
-                            # contact ended and began again within the step (a roller passing):
-                            # part 2 with the full law, never an unresisted penetration
-                            g, it3, _, rb = _step(hr, qs, vs, as_, t1, fac_r, P, xoff, tk, wk, thk,
-                                                  U, ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio,
-                                                  cage0, centr, damp, True, Br, rub, defect, qn, vn, an, f,
-                                                  J, F, R, fprev)
-                            stats[1] += it3
+                        # the state changed right at the step start: the whole step in the new state
+                        g, it2, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
+                                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp,
+                                              not in0, Br, rub, defect, qn, vn, an, f, J, FR, fprev)
+                        stats[1] += it2
+                        if in0:
+                            g = _law_at(qn, qn, 0.0, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                                        cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+                            for i in range(4):
+                                f[i] = 0.0
+                            if g > 0.0:
+                                g, it3, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
+                                                      nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
+                                                      centr, damp, True, Br, rub, defect, qn, vn, an, f, J,
+                                                      FR, fprev)
+                                stats[1] += it3
                 # else: the event sits at the step end; the next step starts in the new state
             if n_ev < ev_t.shape[0]:
                 ev_t[n_ev] = t_ev
@@ -508,11 +590,13 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         if (step + 1) % decim == 0 and k_out < nout:
             for r in range(no):
                 sy = 0.0
-                sv = 0.0
                 for i in range(n):
                     sy += O[r, i] * q[i]
-                    sv += O[r, i] * v[i]
                 Y[k_out, r] = sy
+            for r in range(no):
+                sv = 0.0
+                for i in range(n):
+                    sv += O[r, i] * v[i]
                 V[k_out, r] = sv
             contact[k_out] = 1 if g > 0.0 else 0
             FB[k_out, 0] = f[0]

@@ -58,10 +58,11 @@ def test_the_contact_makes_the_line(at_5600, zero_clearance_5600):
 
 
 def test_frame3_stiffness_scale_121_moves_f_m_up_10_percent():
-    # 4 s records, the same wide band for both: the peak of a chaotic response wanders by
-    # ±1.5 % in a 2 s record, enough to blur a 10 % shift
+    # two 4 s records power-averaged, the same wide band for both: the peak of a chaotic
+    # response wanders by ±1.5 % in a 2 s record and by ±0.8 % in one 4 s record, enough to
+    # blur a 10 % shift (one 4 s record: +8.2 %; two, three or four: +9.0 %)
     def f_m(sets):
-        r = nonlinear_ratios(load_config(sets=sets), 5600.0, duration=4.0, stations=("frame3",),
+        r = nonlinear_ratios(load_config(sets=sets), 5600.0, duration=4.0, records=2, stations=("frame3",),
                              f_m_band=(300.0, 420.0))
         return r["frame3"]["f_m_hz"]
     ratio = f_m(["stator.frame3.stiffness_scale=1.21"]) / f_m([])
@@ -74,7 +75,7 @@ def test_subcritical_2500_f_m_below_10_percent_at_support3():
 
 
 @pytest.mark.xfail(strict=True, reason="measured disk1 0.1 %, disk2 0.9 %, support3 13 %, sidebands "
-                   "8.7 %/5.5 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %")
+                   "10 %/3.7 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     for s, paper in PAPER_RATIOS_5600.items():
         assert 0.5 < at_5600[s]["ratio_f_m"] / paper < 2.0, s

@@ -85,9 +85,8 @@ def test_supercritical_the_f_m_line_stands_out_at_frame3(at_5600):
 
 
 @pytest.mark.xfail(strict=True, reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
-                   "−4..+4 dB over the floor against a 12.9 dB threshold; at support3 the strongest "
-                   "non-synchronous line is a 56 Hz whirl, not f_M (the f_M band there is broadband); "
-                   "see the README")
+                   "−7..−2 dB over the floor against a 12 dB threshold; at support3 the f_M band is "
+                   "broadband (one window's strongest line at 404 Hz, none in the other); see the README")
 def test_supercritical_f_m_and_sidebands_detected_at_frame3_and_support3(at_5600):
     for s in ("frame3", "support3"):
         assert all(w["detected"] and abs(w["f_m_hz"] - 337.6) < 10 for w in at_5600[s]), s
@@ -131,8 +130,8 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
     assert 0.85 < ours["ratio_f_m"] / theirs["ratio_f_m"] < 1.25
 
 
-@pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.1 %, disk2 0.7 %, "
-                   "support3 7 %, support3 sidebands 15 %/6 % against the paper's 2.5/19.2/101.2 % "
+@pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.06 %, disk2 0.5 %, "
+                   "support3 6 %, support3 sidebands 14 %/5 % against the paper's 2.5/19.2/101.2 % "
                    "and 52.2/59.7 %")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     r = _ratios(at_5600, _f_m(at_5600))

@@ -94,10 +94,18 @@ def test_rub_gives_harmonics_and_a_half_order_subharmonic():
 def test_frame_crack_lowers_f_m():
     """The paper's clearance rig at 5600 rpm: the f_M line at frame3 falls as √scale."""
     def f_m(faults):
-        r = _run(faults, 5600.0, sets=(), duration=1.0, settle=1.0)
-        f, a = _spectrum(r["frame3_y"])
+        # the contact excites the frame mode broadband: a hump over 330–350 Hz whose highest
+        # 1 Hz bin wanders from run to run (or is the locked roller-pass line Z f_c − 2 f_r =
+        # 347.8 Hz beside it); the hump's power-weighted centre (1 s spectra averaged over
+        # 2 s, ±25 Hz around the highest bin) is the mode's frequency
+        r = _run(faults, 5600.0, sets=(), duration=2.0, settle=1.0)
+        x, n = r["frame3_y"], int(FS)
+        f = _spectrum(x[:n])[0]
+        p = np.mean([_spectrum(x[i:i + n])[1] ** 2 for i in range(0, len(x) - n + 1, n)], axis=0)
         sel = (f > 200) & (f < 450)
-        return f[sel][np.argmax(a[sel])]
+        f_top = f[sel][np.argmax(p[sel])]
+        hump = np.abs(f - f_top) <= 25.0
+        return float(np.sum(f[hump] * p[hump]) / np.sum(p[hump]))
     f0 = f_m([])
     built = f_m([F.FrameCrack(stiffness_scale=0.7)])
     later = f_m([F.FrameCrack(stiffness_scale=0.7, onset_s=0.04)])
