@@ -64,7 +64,6 @@ import math
 import os
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,6 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scoring
+from .config import read_toml
 from .detectors import RunData, resolve, run_detector
 from .scenario import parse_scenario, source_for
 
@@ -123,15 +123,8 @@ class CampaignSpec:
 def load_spec(path: str | Path) -> CampaignSpec:
     """Read and check a campaign spec; ValueError('input: ...') with one line."""
     p = Path(path)
-    try:
-        text = p.read_text()
-        doc = tomllib.loads(text)
-    except FileNotFoundError:
-        raise ValueError(f"input: campaign spec not found: '{p}'") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"input: cannot read campaign spec '{p}': {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"input: invalid TOML in '{p}': {' '.join(str(e).split())}") from None
+    doc = read_toml(p, "campaign spec", lambda msg: ValueError(f"input: {msg}"))
+    text = p.read_text()
     try:
         return parse_spec(doc, base=p.resolve().parent, text=text)
     except ValueError as e:
@@ -205,13 +198,7 @@ def _pos(v, key: str, strict: bool = True) -> float:
 
 def _scenario_file(name: str, base: Path) -> dict:
     p = Path(name) if Path(name).is_absolute() else base / name
-    try:
-        with open(p, "rb") as f:
-            return tomllib.load(f)
-    except OSError as e:
-        raise ValueError(f"scenario {str(p)!r}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"scenario {str(p)!r}: invalid TOML ({' '.join(str(e).split())})") from None
+    return read_toml(p, "scenario", ValueError)
 
 
 def _merge(base: dict, over: dict) -> dict:

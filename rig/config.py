@@ -21,7 +21,7 @@ import math
 import operator
 import re
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -94,10 +94,10 @@ class ConfigError(ValueError):
 
 def load_config(path: str | Path | None = None, sets: Sequence[str] = ()) -> dict[str, Any]:
     """Default rig, then the TOML file at ``path`` merged on it, then ``sets`` ("a.b=value")."""
-    defaults = _read_toml(DEFAULT_CONFIG)
+    defaults = read_toml(DEFAULT_CONFIG)
     cfg = copy.deepcopy(defaults)
     if path is not None:
-        user = _read_toml(Path(path))
+        user = read_toml(Path(path))
         _resolve_modal_file(user, Path(path).parent)
         _merge(cfg, user, defaults, "", f"'{path}'")
     for item in sets:
@@ -110,7 +110,7 @@ def load_config(path: str | Path | None = None, sets: Sequence[str] = ()) -> dic
 def apply_sets(cfg: dict[str, Any], sets: Sequence[str]) -> dict[str, Any]:
     """A copy of the loaded configuration ``cfg`` with ``sets`` ("a.b=value", as --set)
     applied and the whole checked again (ConfigError naming the key)."""
-    defaults = _read_toml(DEFAULT_CONFIG)
+    defaults = read_toml(DEFAULT_CONFIG)
     out = copy.deepcopy(cfg)
     for item in sets:
         _apply_set(out, defaults, item)
@@ -126,18 +126,21 @@ def config_to_json(cfg: dict[str, Any]) -> str:
 
 # ---------------------------------------------------------------- reading and merging
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: str | Path, what: str = "config file",
+              error: Callable[[str], Exception] = ConfigError) -> dict[str, Any]:
+    """A TOML file as a dict; any failure raises ``error(message)``, one line naming
+    ``what`` and the file (config, scenario and campaign files all read this way)."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"config file not found: '{path}'") from None
+        raise error(f"{what} not found: '{path}'") from None
     except OSError as e:
-        raise ConfigError(f"cannot read config file '{path}': {e.strerror}") from None
+        raise error(f"cannot read {what} '{path}': {e.strerror}") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"config file '{path}' is not UTF-8 text") from None
+        raise error(f"{what} '{path}' is not UTF-8 text") from None
     except ValueError as e:  # TOMLDecodeError, or an integer too long to convert
-        raise ConfigError(f"invalid TOML in '{path}': {_line(str(e))}") from None
+        raise error(f"invalid TOML in {what} '{path}': {_line(str(e))}") from None
 
 
 def _resolve_modal_file(user: dict[str, Any], base: Path) -> None:

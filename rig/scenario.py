@@ -41,7 +41,6 @@ import copy
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,7 +51,7 @@ from sensors.faults import SENSOR_FAULTS, SensorFault, sensor_fault_from_dict
 from sim.faults import FAULTS, Fault, apply_to_config, fault_from_dict
 from sim.simulate import Profile
 
-from .config import apply_sets
+from .config import apply_sets, read_toml
 
 NOISE_KEYS = (("sensors", "probe", "noise_density"), ("sensors", "pickup", "noise_density"),
               ("daq", "probe_noise_floor"), ("daq", "pickup_noise_floor"), ("sensors", "speed", "noise_rpm"))
@@ -140,15 +139,7 @@ def with_duration(profile: Profile, duration_s: float) -> Profile:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and check a scenario file; ValueError('input: ...') naming the file and key."""
     p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(f"input: scenario file not found: '{p}'") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"input: cannot read scenario '{p}': {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"input: invalid TOML in scenario '{p}': {' '.join(str(e).split())}") from None
+    doc = read_toml(p, "scenario file", lambda msg: ValueError(f"input: {msg}"))
     try:
         return parse_scenario(doc, name=p.stem, source=str(p))
     except ValueError as e:
