@@ -140,14 +140,3 @@ def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     lo, hi = PAPER_SIDEBANDS_SUPPORT3_5600
     assert 0.5 < r["support3"]["lower"] / lo < 2.0
     assert 0.5 < r["support3"]["upper"] / hi < 2.0
-
-
-def test_report_measured_ratios(at_5600, capsys):
-    """Not a check: prints the measured Fig. 18 figures (pytest -s) for the README."""
-    f_m = _f_m(at_5600)
-    r = _ratios(at_5600, f_m)
-    with capsys.disabled():
-        print(f"\n5600 rpm, f_M = {f_m:.1f} Hz (1 s windows, median of 2):")
-        for s in STATIONS:
-            print(f"  {s:9s} f_M/1X {100 * r[s]['ratio_f_m']:7.2f} %   (f_M−f_r)/1X {100 * r[s]['lower']:6.2f} %"
-                  f"   (f_M+f_r)/1X {100 * r[s]['upper']:6.2f} %")
