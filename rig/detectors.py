@@ -131,7 +131,7 @@ def _finite(v) -> float | None:
     return v if math.isfinite(v) else (-1e300 if v < 0 else 1e300)
 
 
-def _best(cands: list[Detection], t_s: float) -> Detection | None:
+def _best(cands: list[Detection | None]) -> Detection | None:
     cands = [c for c in cands if c is not None and math.isfinite(c.score)]
     return max(cands, key=lambda c: c.score) if cands else None
 
@@ -143,8 +143,19 @@ def _present(data: RunData, channels) -> list[str]:
     return chans
 
 
-def _window_ok(f_r: np.ndarray, i0: int, i1: int, min_hz: float = 1.0) -> bool:
-    return bool(np.min(f_r[i0:i1]) >= min_hz)
+def _best_per_window(data: RunData, channels, window_s: float | None,
+                     detect_one: Callable[[str, slice, float], Detection | None]) -> Iterator[Detection]:
+    """The loop every built-in detector shares: for each window in which the shaft turns
+    (f_r ≥ 1 Hz throughout), ``detect_one(channel, samples, t_end)`` on each channel
+    present; yields the window's best-scoring detection (None and NaN scores left out)."""
+    f_r, _ = data.speed_and_angle()
+    chans = _present(data, channels)
+    for i0, i1, t_end in data.windows(window_s or data.meta.get("window_s", 1.0)):
+        if np.min(f_r[i0:i1]) < 1.0:
+            continue
+        best = _best([detect_one(c, slice(i0, i1), t_end) for c in chans])
+        if best is not None:
+            yield best
 
 
 # ---------------------------------------------------------------- fm_sideband
@@ -168,19 +179,14 @@ def fm_sideband(data: RunData, *, channels=STATOR_PICKUPS, window_s: float | Non
     p = DetectParams(band_hz=(float(band_hz[0]), float(band_hz[1])), pfa=pfa, pfa_sideband=pfa_sideband,
                      locked_orders=lo)
     f_r, ang = data.speed_and_angle()
-    chans = _present(data, channels)
-    xs = {c: data.channel(c) for c in chans}
-    for i0, i1, t_end in data.windows(window_s or data.meta.get("window_s", 1.0)):
-        if not _window_ok(f_r, i0, i1):
-            continue
-        cands = []
-        for c in chans:
-            m_line, m_sb, f, det = fm_margin(xs[c][i0:i1], data.fs_hz, f_r[i0:i1], ang[i0:i1], p)
-            score = m_line if require == "line" else min(m_line, m_sb)
-            cands.append(Detection(t_end, score, f, c, det if require == "sideband" else m_line > 0))
-        best = _best(cands, t_end)
-        if best is not None:
-            yield best
+    xs = {c: data.channel(c) for c in _present(data, channels)}
+
+    def one(c: str, w: slice, t_end: float) -> Detection:
+        m_line, m_sb, f, det = fm_margin(xs[c][w], data.fs_hz, f_r[w], ang[w], p)
+        score = m_line if require == "line" else min(m_line, m_sb)
+        return Detection(t_end, score, f, c, det if require == "sideband" else m_line > 0)
+
+    yield from _best_per_window(data, channels, window_s, one)
 
 
 def fm_margin(x, fs: float, f_r, angle_rad, params: DetectParams
@@ -227,20 +233,15 @@ def order_2x(data: RunData, *, channels=PROBES, window_s: float | None = None,
     if metric not in ("ratio", "amplitude"):
         raise ValueError(f"detector order_2x: metric must be 'ratio' or 'amplitude' (got {metric!r})")
     f_r, ang = data.speed_and_angle()
-    chans = _present(data, channels)
-    xs = {c: data.channel(c) for c in chans}
-    for i0, i1, t_end in data.windows(window_s or data.meta.get("window_s", 1.0)):
-        if not _window_ok(f_r, i0, i1):
-            continue
-        cands = []
-        for c in chans:
-            a1 = abs(dsp.order_vector(xs[c][i0:i1], ang[i0:i1], 1.0))
-            a2 = abs(dsp.order_vector(xs[c][i0:i1], ang[i0:i1], 2.0))
-            v = a2 if metric == "amplitude" else (a2 / a1 if a1 > 0 else 0.0)
-            cands.append(Detection(t_end, v, 2.0 * float(np.mean(f_r[i0:i1])), c))
-        best = _best(cands, t_end)
-        if best is not None:
-            yield best
+    xs = {c: data.channel(c) for c in _present(data, channels)}
+
+    def one(c: str, w: slice, t_end: float) -> Detection:
+        a1 = abs(dsp.order_vector(xs[c][w], ang[w], 1.0))
+        a2 = abs(dsp.order_vector(xs[c][w], ang[w], 2.0))
+        v = a2 if metric == "amplitude" else (a2 / a1 if a1 > 0 else 0.0)
+        return Detection(t_end, v, 2.0 * float(np.mean(f_r[w])), c)
+
+    yield from _best_per_window(data, channels, window_s, one)
 
 
 # ---------------------------------------------------------------- envelope
@@ -273,30 +274,25 @@ def envelope(data: RunData, *, channels=("support3_v", "support3_h"), window_s: 
             raise ValueError("detector envelope: give order (no bearing3 in the config)")
         order = 0.5 * b["rollers"] * (1.0 - b["roller_diameter"] / b["pitch_diameter"])
     f_r, _ = data.speed_and_angle()
-    chans = _present(data, channels)
-    xs = {c: data.channel(c) for c in chans}
-    for i0, i1, t_end in data.windows(window_s or data.meta.get("window_s", 1.0)):
-        if not _window_ok(f_r, i0, i1):
-            continue
-        f0 = float(order * np.mean(f_r[i0:i1]))
-        cands = []
-        for c in chans:
-            f, a = envelope_spectrum(xs[c][i0:i1], data.fs_hz, band_hz)
-            df = f[1]
-            floor = np.median(a[(f > 0.5 * f0) & (f < 6 * f0)]) + 1e-300
-            best, fb = -math.inf, None
-            for k in range(1, harmonics + 1):
-                j = int(round(k * f0 / df))
-                if j + 2 >= len(a):
-                    break
-                jj = j - 2 + int(np.argmax(a[j - 2:j + 3]))
-                s = 20 * math.log10(a[jj] / floor)
-                if s > best:
-                    best, fb = s, float(f[jj] / k)
-            cands.append(Detection(t_end, best, fb, c))
-        bestd = _best(cands, t_end)
-        if bestd is not None:
-            yield bestd
+    xs = {c: data.channel(c) for c in _present(data, channels)}
+
+    def one(c: str, w: slice, t_end: float) -> Detection:
+        f0 = float(order * np.mean(f_r[w]))
+        f, a = envelope_spectrum(xs[c][w], data.fs_hz, band_hz)
+        df = f[1]
+        floor = np.median(a[(f > 0.5 * f0) & (f < 6 * f0)]) + 1e-300
+        best, fb = -math.inf, None
+        for k in range(1, harmonics + 1):
+            j = int(round(k * f0 / df))
+            if j + 2 >= len(a):
+                break
+            jj = j - 2 + int(np.argmax(a[j - 2:j + 3]))
+            s = 20 * math.log10(a[jj] / floor)
+            if s > best:
+                best, fb = s, float(f[jj] / k)
+        return Detection(t_end, best, fb, c)
+
+    yield from _best_per_window(data, channels, window_s, one)
 
 
 # ---------------------------------------------------------------- vector_1x_change
@@ -304,23 +300,17 @@ def envelope(data: RunData, *, channels=("support3_v", "support3_h"), window_s: 
 def vector_1x_change(data: RunData, *, channels=PROBES, window_s: float | None = None) -> Iterator[Detection]:
     """|V₁ − V₁,ref| / |V₁,ref| per window, the reference the first window's 1X vector."""
     f_r, ang = data.speed_and_angle()
-    chans = _present(data, channels)
-    xs = {c: data.channel(c) for c in chans}
+    xs = {c: data.channel(c) for c in _present(data, channels)}
     ref: dict[str, complex] = {}
-    for i0, i1, t_end in data.windows(window_s or data.meta.get("window_s", 1.0)):
-        if not _window_ok(f_r, i0, i1):
-            continue
-        cands = []
-        for c in chans:
-            v = dsp.order_vector(xs[c][i0:i1], ang[i0:i1], 1.0)
-            if c not in ref:
-                ref[c] = v
-                continue
-            cands.append(Detection(t_end, abs(v - ref[c]) / max(abs(ref[c]), 1e-300),
-                                   float(np.mean(f_r[i0:i1])), c))
-        best = _best(cands, t_end)
-        if best is not None:
-            yield best
+
+    def one(c: str, w: slice, t_end: float) -> Detection | None:
+        v = dsp.order_vector(xs[c][w], ang[w], 1.0)
+        if c not in ref:
+            ref[c] = v
+            return None
+        return Detection(t_end, abs(v - ref[c]) / max(abs(ref[c]), 1e-300), float(np.mean(f_r[w])), c)
+
+    yield from _best_per_window(data, channels, window_s, one)
 
 
 BUILTIN: dict[str, Callable[..., Iterable[Detection]]] = {
