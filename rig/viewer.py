@@ -1239,7 +1239,9 @@ def open_sink(mode: str, *, opt: ViewOptions, save: Path | None = None, bind: st
     env = viewer_env()
     proc = None
     if mode == "save":
-        rec.set_sinks(rr.FileSink(str(save)), default_blueprint=bp)
+        # no footer while streaming: its manifest of every chunk stays in memory until the
+        # end (rerun #12623; ~200 MB in a 10-minute live session); Sink.close adds it
+        rec.set_sinks(rr.FileSink(str(save), write_footer=False), default_blueprint=bp)
         where = str(save)
     elif mode in ("spawn", "web"):
         host = _loopback(bind)
@@ -1355,8 +1357,9 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
 
 
 def optimize_rrd(path: Path) -> bool:
-    """Compact the chunks of an .rrd in place (``rerun rrd optimize``): smaller, and loaded
-    fully before a viewer's first frames. The file is left as it was if that fails."""
+    """Compact the chunks of an .rrd in place (``rerun rrd optimize``): smaller, loaded fully
+    before a viewer's first frames, and with the footer (chunk manifest) the streaming sink
+    leaves out. The file is left as it was if that fails."""
     tmp = path.with_name(path.name + ".optimizing")
     try:
         subprocess.run([rerun_executable(), "rrd", "optimize", str(path), "-o", str(tmp)], env=viewer_env(),

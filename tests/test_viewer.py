@@ -152,6 +152,27 @@ def test_diag_reports_place_markers_and_alerts_and_bad_ones_are_counted(log, tmp
     assert "f_M ± f_r at 337.6 Hz" in bodies and "report(s) skipped" in bodies
 
 
+def test_a_saved_recording_streams_without_its_chunk_manifest_and_gets_it_at_the_end(tmp_path, monkeypatch):
+    """The file sink keeps no per-chunk manifest in memory (it grew ~200 MB in a 10-minute
+    live session): the stream ends without a footer, and ``Sink.close`` adds it."""
+    from rerun_bindings import check_for_rrd_footer
+
+    opt = viewer.ViewOptions()
+    for optimize in (False, True):
+        if not optimize:
+            monkeypatch.setattr(viewer, "optimize_rrd", lambda path: False)
+        else:
+            monkeypatch.undo()
+        rrd = tmp_path / f"o{int(optimize)}.rrd"
+        sink = viewer.open_sink("save", opt=opt, save=rrd)
+        for i in range(50):
+            sink.rec.set_time(viewer.TIMELINE, duration=i * 0.01)
+            sink.rec.log("timeseries/x", viewer.rr.Scalars(float(i)))
+        sink.close()
+        assert check_for_rrd_footer(str(rrd)) is optimize
+    assert "/timeseries/x" in _entities(rrd)
+
+
 def test_the_campbell_diagram_is_computed_in_a_child_process_and_cached(log, tmp_path, monkeypatch):
     _, mcap, _ = log
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
