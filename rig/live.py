@@ -5,6 +5,12 @@ due (never before: a consumer sees the rig as it would see real hardware). A blo
 goes out later than one block period after it was due is an overrun: counted, reported on
 ``rig/<id>/status``, never dropped. ``Pacer`` is the pure part (clock injected).
 
+The blocks are computed ahead, in a thread of their own (``Ahead``), up to
+``AHEAD_BLOCKS`` before they are due: a burst of computation (contact-heavy speeds, the CPU
+shared with the monitors) is absorbed by the queue instead of delaying the publishing
+thread, which only waits for the due time and puts. Overruns with that queue empty (the
+simulation itself behind) are counted apart.
+
 Cut off from its router (a restart, a link drop), the rig goes on at its pace: zenoh has
 nowhere to send the blocks, so they are lost to every subscriber (the sequence numbers
 show it) while zenoh reconnects. The rig counts them and says so, on its terminal and in
@@ -14,8 +20,10 @@ the ``message`` of its next statuses.
 from __future__ import annotations
 
 import json
+import queue
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -24,7 +32,14 @@ import numpy as np
 from . import bus, wire
 
 if TYPE_CHECKING:
-    from .source import RigSource
+    from .source import Block, RigSource
+
+# Blocks computed ahead of their due time: 5 × 40 ms = 200 ms of slack. A block takes ~6 ms
+# to compute (p99 20 ms, max 37 ms at 4000–4600 rpm, alone on a core), so the queue is full
+# ~30 ms after the start and then absorbs a stall of the computing thread of up to ~160 ms
+# (a garbage collection, a monitor's burst on the shared cores) without a late block; more
+# would only hold more memory (~50 kB a block) and more discarded work at a stop.
+AHEAD_BLOCKS = 5
 
 
 @dataclass
@@ -36,6 +51,7 @@ class Pacer:
     t0: float = 0.0
     lags_s: list[float] = field(default_factory=list)
     overruns: int = 0
+    overruns_behind: int = 0          # overruns of blocks not computed by their due time
 
     def start(self) -> None:
         self.t0 = self.clock()
@@ -47,12 +63,14 @@ class Pacer:
         """Seconds to wait before the block ending at ``sim_t_end_s`` is due (≥ 0)."""
         return max(0.0, self.due(sim_t_end_s) - self.clock())
 
-    def published(self, sim_t_end_s: float) -> float:
-        """Note that the block went out now; return its lag (s)."""
+    def published(self, sim_t_end_s: float, *, computed_late: bool = False) -> float:
+        """Note that the block went out now; return its lag (s). ``computed_late``: the
+        block was not ready when it was due (the simulation behind)."""
         lag = self.clock() - self.due(sim_t_end_s)
         self.lags_s.append(lag)
         if lag > self.block_s:
             self.overruns += 1
+            self.overruns_behind += computed_late
         return lag
 
     def lag_percentiles_ms(self) -> tuple[float, float]:
@@ -60,6 +78,75 @@ class Pacer:
             return 0.0, 0.0
         a = np.asarray(self.lags_s) * 1e3
         return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+class _Failed:
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+_END = object()
+
+
+class Ahead:
+    """The blocks of ``blocks`` computed in a thread, at most ``depth`` waiting. ``get``
+    returns them in order, None at the end; an exception of the computing thread is raised
+    by the ``get`` that would have returned the block it failed on."""
+
+    def __init__(self, blocks: Iterable["Block"], depth: int = AHEAD_BLOCKS):
+        if depth < 1:
+            raise ValueError(f"depth: must be >= 1 block, got {depth}")
+        self._blocks = blocks
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._closed = threading.Event()
+        self._done = False
+        self._thread = threading.Thread(target=self._run, name="rig-compute", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            for blk in self._blocks:
+                if not self._put(blk):
+                    return
+            self._put(_END)
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer, raised there
+            self._put(_Failed(e))
+
+    def _put(self, item) -> bool:
+        while not self._closed.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                pass
+        return False
+
+    def ready(self) -> bool:
+        """A block (or the end) waits to be taken."""
+        return not self._q.empty()
+
+    def get(self, stop: bus.StopFlag) -> "Block | None":
+        """The next block; None at the end or once ``stop`` is set."""
+        while not self._done:
+            if stop.is_set():
+                return None
+            try:
+                item = self._q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if isinstance(item, _Failed):
+                self._done = True
+                raise item.exc
+            if item is _END:
+                self._done = True
+                return None
+            return item
+        return None
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop computing; wait for the thread (it finishes the block it is on)."""
+        self._closed.set()
+        self._thread.join(timeout_s)
 
 
 @dataclass
@@ -74,13 +161,16 @@ class LiveSummary:
     reason: str
     cut_off_blocks: int = 0               # blocks published while cut off from the router
     outages: list[float] = field(default_factory=list)   # their durations (s)
+    overruns_behind: int = 0              # overruns of blocks not computed by their due time
 
 
 def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: bus.StopFlag,
              status_period_s: float = 0.5, wait_subscribers_s: float = 0.0,
              progress: Callable[[float, float, float], None] | None = None,
-             log: Callable[[str], None] = lambda line: None) -> LiveSummary:
-    """Publish ``source`` paced to the wall clock until its end or ``stop``."""
+             log: Callable[[str], None] = lambda line: None,
+             ahead_blocks: int = AHEAD_BLOCKS) -> LiveSummary:
+    """Publish ``source`` paced to the wall clock until its end or ``stop``; the blocks are
+    computed up to ``ahead_blocks`` ahead in a thread of their own."""
     rid = source.rig_id
     pubs: dict[str, object] = {}
 
@@ -115,8 +205,16 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     note = ""                                 # for the statuses, once something was lost
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
+    ahead = Ahead(source.blocks(), ahead_blocks)    # after start_ns: the blocks' times derive from it
     try:
-        for blk in source.blocks():
+        while True:
+            waited = not ahead.ready()
+            blk = ahead.get(stop)
+            if blk is None:
+                if stop.is_set():
+                    reason = stop.reason or "stopped"
+                break
+            computed_late = waited and pacer.wait_s(blk.t_end_s) == 0.0
             if stop.wait(pacer.wait_s(blk.t_end_s)):
                 reason = stop.reason or "stopped"
                 break
@@ -128,7 +226,7 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
                 log(f"rig: back on the router after {uplink.outages[-1]:.1f} s; {note}")
             for m in blk.messages:
                 publish(m)
-            lag = pacer.published(blk.t_end_s)
+            lag = pacer.published(blk.t_end_s, computed_late=computed_late)
             n_blocks += 1
             cut_blocks += uplink.cut_off
             sim_s, rpm = blk.t_end_s, blk.rpm
@@ -146,9 +244,10 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         wall_s = pacer.clock() - pacer.t0
         time.sleep(0.2)   # let the last samples leave before the token goes
     finally:
+        ahead.close()
         queryable.undeclare()
         tok.undeclare()
         for p in pubs.values():
             p.undeclare()
     return LiveSummary(n_blocks, sim_s, wall_s, pacer.overruns, p50, p99,
-                       sent[0], reason, cut_blocks, list(uplink.outages))
+                       sent[0], reason, cut_blocks, list(uplink.outages), pacer.overruns_behind)

@@ -110,7 +110,8 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
                f"({', '.join(f'{o:.1f}' for o in summary.outages)} s)" if summary.outages else "")
         print(f"rig: {summary.blocks} blocks, {summary.sim_s:.1f} s simulated in {summary.wall_s:.1f} s wall;"
               f" publish lag p50 {summary.lag_p50_ms:.1f} ms, p99 {summary.lag_p99_ms:.1f} ms;"
-              f" {summary.overruns} overruns{cut} ({summary.reason})")
+              f" {summary.overruns} overruns ({summary.overruns_behind} with the simulation behind){cut}"
+              f" ({summary.reason})")
     finally:
         session.close()
         if recorder is not None:

@@ -1,5 +1,7 @@
 """Pacing against the wall clock: blocks go out when due, late ones are counted."""
 
+import time
+
 import pytest
 
 from rig.live import Pacer
@@ -135,3 +137,127 @@ def test_live_blocks_go_out_when_their_data_time_says_they_end(monkeypatch):
     assert summary.blocks == len(sent) == 5
     lags_ms = [(t - end) / 1e6 for t, end in sent]
     assert all(-1e-3 <= x < 1.0 for x in lags_ms), lags_ms       # ms; never early, not late
+
+
+# ---------------------------------------------------------------- computed ahead
+
+def test_blocks_come_out_in_order_computed_at_most_depth_ahead():
+    from rig import bus
+    from rig.live import Ahead
+
+    made = []
+
+    def blocks():
+        for k in range(20):
+            made.append(k)
+            yield k
+
+    stop = bus.StopFlag()
+    ahead = Ahead(blocks(), depth=3)
+    try:
+        assert ahead.get(stop) == 0
+        time.sleep(0.3)                       # the thread fills the queue and waits
+        assert len(made) <= 1 + 3 + 1         # taken + queued + the one waiting to be queued
+        assert [ahead.get(stop) for _ in range(19)] == list(range(1, 20))
+        assert ahead.get(stop) is None and ahead.get(stop) is None
+    finally:
+        ahead.close()
+
+
+def test_an_error_of_the_computing_thread_is_raised_by_the_get_of_its_block():
+    from rig import bus
+    from rig.live import Ahead
+
+    def blocks():
+        yield 1
+        yield 2
+        raise RuntimeError("integrator diverged")
+
+    stop = bus.StopFlag()
+    ahead = Ahead(blocks(), depth=5)
+    assert [ahead.get(stop), ahead.get(stop)] == [1, 2]
+    with pytest.raises(RuntimeError, match="integrator diverged"):
+        ahead.get(stop)
+    assert ahead.get(stop) is None
+    ahead.close()
+    assert not ahead._thread.is_alive()
+
+
+def test_a_stop_ends_the_computing_thread_even_with_the_queue_full():
+    from rig import bus
+    from rig.live import Ahead
+
+    stop = bus.StopFlag()
+    ahead = Ahead(iter(range(10**9)), depth=2)
+    time.sleep(0.1)
+    stop.set("SIGINT")
+    assert ahead.get(stop) is None
+    ahead.close(timeout_s=2.0)
+    assert not ahead._thread.is_alive()
+
+
+class WallTime:
+    """The real clock with FakeTime's interface (for SlowSession)."""
+
+    @property
+    def ns(self):
+        return time.time_ns()
+
+    def sleep(self, s):
+        time.sleep(s)
+
+
+class TimedSource(FakeSource):
+    """``n`` blocks of ``block_s``; making block k takes ``slow[k]`` seconds (wall clock),
+    and making block ``fail_at`` raises."""
+
+    def __init__(self, n, block_s, slow=None, fail_at=None):
+        self.n, self.block_s, self.slow, self.fail_at = n, block_s, slow or {}, fail_at
+
+    def blocks(self):
+        from rig import wire
+        from rig.source import Block
+        for k in range(1, self.n + 1):
+            time.sleep(self.slow.get(k, 0.0))
+            if k == self.fail_at:
+                raise RuntimeError(f"block {k} failed")
+            end_ns = self.start_ns + round(k * self.block_s * 1e9)
+            yield Block([wire.Outgoing("rig/t/sensor/x", "rig.v1.SampleBlock", str(end_ns).encode(),
+                                       end_ns - round(self.block_s * 1e9), k)], k * self.block_s, 1000.0, 0.0)
+
+
+def _run_timed(source, ahead_blocks, stop=None):
+    from rig import bus, live
+
+    session = SlowSession(WallTime())
+    summary = live.run_live(source, session, stop=stop or bus.StopFlag(), ahead_blocks=ahead_blocks)
+    sent = [(t, int(d)) for k, t, d in session.puts if k == "rig/t/sensor/x"]
+    return summary, [(t - end) / 1e9 for t, end in sent]
+
+
+def test_a_compute_burst_the_queue_covers_leaves_no_block_late():
+    """Block 8 takes 0.3 s to make, due 0.4 s after the start: computed ahead (8 blocks of
+    50 ms) it is ready in time; computed one ahead only it goes out ~0.2 s late, an overrun
+    of a block that was not ready (the simulation behind). Never early either way."""
+    summary, lags = _run_timed(TimedSource(12, 0.05, slow={8: 0.3}), ahead_blocks=8)
+    assert summary.blocks == len(lags) == 12
+    assert all(x >= 0.0 for x in lags), lags
+    assert summary.overruns == 0 and max(lags) < 0.05, lags
+    summary, lags = _run_timed(TimedSource(12, 0.05, slow={8: 0.3}), ahead_blocks=1)
+    assert all(x >= 0.0 for x in lags), lags
+    assert lags[7] > 0.1 and summary.overruns >= 1 and summary.overruns_behind >= 1
+
+
+def test_a_stop_or_a_failed_block_ends_the_live_loop_and_its_thread():
+    import threading
+
+    from rig import bus
+
+    stop = bus.StopFlag()
+    threading.Timer(0.3, stop.set, args=("SIGINT",)).start()
+    summary, lags = _run_timed(TimedSource(1000, 0.02), ahead_blocks=5, stop=stop)
+    assert summary.reason == "SIGINT" and 5 <= summary.blocks < 50
+    with pytest.raises(RuntimeError, match="block 4 failed"):
+        _run_timed(TimedSource(10, 0.02, fail_at=4), ahead_blocks=5)
+    time.sleep(0.2)
+    assert not [t for t in threading.enumerate() if t.name == "rig-compute"]
