@@ -34,11 +34,11 @@ from . import bus, wire
 if TYPE_CHECKING:
     from .source import Block, RigSource
 
-# Blocks computed ahead of their due time: 5 × 40 ms = 200 ms of slack. A block takes ~6 ms
-# to compute (p99 20 ms, max 37 ms at 4000–4600 rpm, alone on a core), so the queue is full
-# ~30 ms after the start and then absorbs a stall of the computing thread of up to ~160 ms
-# (a garbage collection, a monitor's burst on the shared cores) without a late block; more
-# would only hold more memory (~50 kB a block) and more discarded work at a stop.
+# Blocks computed and not yet published: the one due next and 4 ready behind it, 160 ms of
+# slack. A block takes ~6 ms to compute (p99 20 ms, max 37 ms at 4000–4600 rpm, alone on a
+# core), so they are ready ~30 ms after the start, and a stall of the computing thread of
+# up to ~160 ms (a garbage collection, a monitor's burst on the shared cores) leaves no block
+# late; more would only hold more memory (~50 kB a block) and more discarded work at a stop.
 AHEAD_BLOCKS = 5
 
 
@@ -89,44 +89,51 @@ _END = object()
 
 
 class Ahead:
-    """The blocks of ``blocks`` computed in a thread, at most ``depth`` waiting. ``get``
+    """The blocks of ``blocks`` computed in a thread, at most ``depth`` ahead. ``get``
     returns them in order, None at the end; an exception of the computing thread is raised
-    by the ``get`` that would have returned the block it failed on."""
+    by the ``get`` that would have returned the block it failed on.
+
+    A block's place is freed by the next ``get``, once the consumer is done with it: the
+    thread computes while the consumer waits for the next due time, not while it publishes
+    (both would contend for the GIL, and the puts would be slow)."""
 
     def __init__(self, blocks: Iterable["Block"], depth: int = AHEAD_BLOCKS):
         if depth < 1:
             raise ValueError(f"depth: must be >= 1 block, got {depth}")
         self._blocks = blocks
-        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._room = threading.Semaphore(depth)
         self._closed = threading.Event()
-        self._done = False
+        self._taken = self._done = False
         self._thread = threading.Thread(target=self._run, name="rig-compute", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        it = iter(self._blocks)
         try:
-            for blk in self._blocks:
-                if not self._put(blk):
+            while True:
+                while not self._room.acquire(timeout=0.1):
+                    if self._closed.is_set():
+                        return
+                if self._closed.is_set():
                     return
-            self._put(_END)
+                blk = next(it, _END)
+                self._q.put(blk)
+                if blk is _END:
+                    return
         except BaseException as e:  # noqa: BLE001 - handed to the consumer, raised there
-            self._put(_Failed(e))
-
-    def _put(self, item) -> bool:
-        while not self._closed.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                pass
-        return False
+            self._q.put(_Failed(e))
 
     def ready(self) -> bool:
         """A block (or the end) waits to be taken."""
         return not self._q.empty()
 
     def get(self, stop: bus.StopFlag) -> "Block | None":
-        """The next block; None at the end or once ``stop`` is set."""
+        """The next block (the previous one's place freed); None at the end or once
+        ``stop`` is set."""
+        if self._taken:
+            self._taken = False
+            self._room.release()
         while not self._done:
             if stop.is_set():
                 return None
@@ -140,6 +147,7 @@ class Ahead:
             if item is _END:
                 self._done = True
                 return None
+            self._taken = True
             return item
         return None
 

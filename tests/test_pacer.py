@@ -156,9 +156,12 @@ def test_blocks_come_out_in_order_computed_at_most_depth_ahead():
     ahead = Ahead(blocks(), depth=3)
     try:
         assert ahead.get(stop) == 0
-        time.sleep(0.3)                       # the thread fills the queue and waits
-        assert len(made) <= 1 + 3 + 1         # taken + queued + the one waiting to be queued
-        assert [ahead.get(stop) for _ in range(19)] == list(range(1, 20))
+        time.sleep(0.3)                       # the thread fills its places and waits
+        assert made == [0, 1, 2]              # the one taken (until the next get) and two ready
+        assert ahead.get(stop) == 1
+        time.sleep(0.3)
+        assert made == [0, 1, 2, 3]
+        assert [ahead.get(stop) for _ in range(18)] == list(range(2, 20))
         assert ahead.get(stop) is None and ahead.get(stop) is None
     finally:
         ahead.close()
