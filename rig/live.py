@@ -19,8 +19,10 @@ the ``message`` of its next statuses.
 
 from __future__ import annotations
 
+import gc
 import json
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -196,6 +198,10 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         pubs[first_key] = bus.data_publisher(session, first_key, "rig.v1.SampleBlock")
         bus.wait_for_subscribers(pubs[first_key], wait_subscribers_s)
     source.prime()                            # the settle run and any compilation: before t = 0
+    # the heap of imports and compiled kernels out of the collector's way: a full collection
+    # walking it holds the GIL for tens of milliseconds (replay.replayer measured 20-60 ms)
+    gc.collect()
+    gc.freeze()
     # t = 0 of the data and of the pacer: one instant. The declarations below take time (a
     # queryable ~10 ms); made between the two, every block would leave that much after the
     # end its time stamps say, unseen by the pacer's lag. The primed first block has room.
@@ -214,6 +220,8 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
     ahead = Ahead(source.blocks(), ahead_blocks)    # after start_ns: the blocks' times derive from it
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(switch, 0.0005))   # a due block waits less for the computing thread's GIL
     try:
         while True:
             waited = not ahead.ready()
@@ -252,6 +260,8 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         wall_s = pacer.clock() - pacer.t0
         time.sleep(0.2)   # let the last samples leave before the token goes
     finally:
+        sys.setswitchinterval(switch)
+        gc.unfreeze()
         ahead.close()
         queryable.undeclare()
         tok.undeclare()
