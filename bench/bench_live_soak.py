@@ -15,8 +15,10 @@ targets (publish lag p99 < 50 ms, no drift over 10 minutes, overruns counted):
   line, and the overruns of the last ``RigStatus`` in the file;
 - gaps by sequence per topic (and messages per topic against the blocks the rig made);
 - RSS (VmRSS of /proc/<pid>/status, sampled every 2 s) of the rig and of its recorder
-  process at the start (the rig's first status line) and at the end (the last sample before
-  each printed its summary), their peak, and their CPU use.
+  process (and of the monitors, with ``--with-diag``/``--with-viewer``) at the start (the
+  rig's first status line), after the first minute (caches and buffers warmed up), at the
+  end (the last sample before each printed its summary) and per minute, their peak, and
+  their CPU use; the monitors' last line (their summary).
 
 Profiles: the default profile is 1000 → 7000 → 1000 rpm in 2 min and ``rig run`` cannot
 repeat it, so ``ramp`` (default) runs ``--ramp 1000:7000 --duration 60·M`` and ``updown`` the
@@ -204,6 +206,18 @@ def main(argv=None) -> int:
             [sys.executable, "-m", "rig", "view", "--save", str(Path(tmp.name) / "soak.rrd"),
              "--exit-when-finished", "--set", f"bus.endpoint={ep}"],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # their stderr read as it comes: a pipe nobody reads fills (64 kB) and the node blocks in
+    # its next print (the diagnostics' alert lines reach that in ~6 minutes)
+    other_lines: dict[str, list[str]] = {k: [] for k in others}
+
+    def drain(stream, into: list[str]) -> None:
+        for line in stream:
+            into.append(line.rstrip())
+
+    drains = [threading.Thread(target=drain, args=(q.stderr, other_lines[k]), daemon=True)
+              for k, q in others.items()]
+    for th in drains:
+        th.start()
     other_rss: dict[str, list[tuple[float, int | None, float | None]]] = {k: [] for k in others}
     stop_other = threading.Event()
 
@@ -256,6 +270,8 @@ def main(argv=None) -> int:
                 q.kill()
                 q.wait()
     stop_other.set()
+    for th in drains:
+        th.join(5)
     if rc != 0 or not out.exists():
         print(f"soak: rig run exited with {rc}; no result", file=sys.stderr)
         return 1
@@ -300,20 +316,29 @@ def main(argv=None) -> int:
         xs = [x for x in s if x[i] is not None and x[0] >= t0]
         return 100 * (xs[-1][i] - xs[0][i]) / (xs[-1][0] - xs[0][0]) if len(xs) > 1 else float("nan")
 
-    rss_rows = []
-    for name, i, end in [("rig run", 1, end_rig), ("rig record (child)", 2, end_rec)]:
-        vals = [x[i] for x in s if x[i]]
-        rss_rows.append([name, f"{start[i] / 1024:.0f}" if start else "-", f"{end[i] / 1024:.0f}" if end else "-",
-                         f"{max(vals) / 1024:.0f}" if vals else "-",
-                         f"{(end[i] - start[i]) / 1024:+.0f}" if start and end else "-", f"{cpu_pct(i + 2):.0f}"])
-
+    # RSS series (time, kB) of every process from the rig's first status line to its end
+    series = {"rig run": [(x[0], x[1]) for x in s if x[1] and start and x[0] >= start[0] and x[0] <= end_rig[0]]
+              if end_rig else [],
+              "rig record (child)": [(x[0], x[2]) for x in s if x[2] and start and x[0] >= start[0]
+                                     and x[0] <= end_rec[0]] if end_rec else []}
+    cpus = {"rig run": cpu_pct(3), "rig record (child)": cpu_pct(4)}
     for k, xs in other_rss.items():
         xs = [x for x in xs if x[1] and x[0] >= t0 and x[0] <= t_rig_done]
-        if len(xs) > 1:
-            cpu = 100 * (xs[-1][2] - xs[0][2]) / (xs[-1][0] - xs[0][0])
-            rss_rows.append([k, f"{xs[0][1] / 1024:.0f}", f"{xs[-1][1] / 1024:.0f}",
-                             f"{max(x[1] for x in xs) / 1024:.0f}", f"{(xs[-1][1] - xs[0][1]) / 1024:+.0f}",
-                             f"{cpu:.0f}"])
+        series[k] = [(x[0], x[1]) for x in xs]
+        cpus[k] = 100 * (xs[-1][2] - xs[0][2]) / (xs[-1][0] - xs[0][0]) if len(xs) > 1 else float("nan")
+
+    def at(xs, t):           # the sample nearest to time t
+        return min(xs, key=lambda x: abs(x[0] - t))[1]
+
+    rss_rows, minute_rows = [], []
+    for k, xs in series.items():
+        if len(xs) < 2:
+            continue
+        r0, r1, r_end = xs[0][1], at(xs, t0 + 60.0), xs[-1][1]
+        rss_rows.append([k, f"{r0 / 1024:.0f}", f"{r_end / 1024:.0f}", f"{max(x[1] for x in xs) / 1024:.0f}",
+                         f"{(r_end - r0) / 1024:+.0f} ({100 * (r_end - r0) / r0:+.0f} %)",
+                         f"{(r_end - r1) / 1024:+.0f} ({100 * (r_end - r1) / r1:+.0f} %)", f"{cpus[k]:.0f}"])
+        minute_rows.append([k] + [f"{at(xs, t0 + 60.0 * m) / 1024:.0f}" for m in range(int(a.minutes) + 1)])
 
     # ------------------------------------------------------------------ report
     n_blocks = last.blocks if last is not None else 0
@@ -323,7 +348,7 @@ def main(argv=None) -> int:
         topic_rows.append((topic, len(r["seqs"][topic]), miss, dup))
     tot_miss = sum(x[2] for x in topic_rows)
     tot_dup = sum(x[3] for x in topic_rows)
-    short = [x[0] for x in topic_rows if not x[0].endswith("/status") and x[1] != n_blocks]
+    short = [x[0] for x in topic_rows if not x[0].endswith("/status") and "/diag/" not in x[0] and x[1] != n_blocks]
     pct = lambda a, q: float(np.percentile(a, q)) if len(a) else float("nan")   # noqa: E731
     drift = slope_ms_per_s * 600
     rows = [
@@ -352,6 +377,8 @@ def main(argv=None) -> int:
            "inside the latency",
            summary or "rig: no summary line",
            f"{rec_line}" if rec_line else "recorder: no summary line",
+           *(next((ln for ln in reversed(other_lines[k]) if ln.startswith(k.split()[1] + ": ")),
+                  f"{k}: no summary line") for k in others),
            f"wall {t_end - t_launch:.0f} s from launch; load 1-min {load0[0]:.2f} before, mean {np.mean(loads):.2f} "
            f"max {np.max(loads):.2f} during, {os.getloadavg()[0]:.2f} after; nproc {os.cpu_count()}"])
     per_min = []
@@ -363,7 +390,8 @@ def main(argv=None) -> int:
           ["minute", "blocks", "p50", "p99", "max", "> 1 block late"], per_min)
     table("processes (VmRSS MB at the rig's first status line and before each printed its summary; "
           "CPU % of one core while running)",
-          ["process", "RSS start", "RSS end", "RSS peak", "Δ", "CPU %"], rss_rows)
+          ["process", "RSS start", "RSS end", "RSS peak", "Δ", "Δ after 1 min", "CPU %"], rss_rows)
+    table("VmRSS (MB) per minute of rig time", ["process", *map(str, range(int(a.minutes) + 1))], minute_rows)
     print("\n  reproduce: PYTHONPATH=. .venv/bin/python bench/bench_live_soak.py "
           + " ".join(shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:])))
     tmp.cleanup()
