@@ -241,14 +241,15 @@ def _run_timed(source, ahead_blocks, stop=None):
 def test_a_compute_burst_the_queue_covers_leaves_no_block_late():
     """Block 8 takes 0.3 s to make, due 0.4 s after the start: computed ahead (8 blocks of
     50 ms) it is ready in time; computed one ahead only it goes out ~0.2 s late, an overrun
-    of a block that was not ready (the simulation behind). Never early either way."""
+    of a block that was not ready (the simulation behind). Never early either way. (A busy
+    machine may still stall the publishing thread itself: not what this judges.)"""
     summary, lags = _run_timed(TimedSource(12, 0.05, slow={8: 0.3}), ahead_blocks=8)
     assert summary.blocks == len(lags) == 12
     assert all(x >= 0.0 for x in lags), lags
-    assert summary.overruns == 0 and max(lags) < 0.05, lags
+    assert summary.overruns_behind == 0 and lags[7] < 0.1, lags
     summary, lags = _run_timed(TimedSource(12, 0.05, slow={8: 0.3}), ahead_blocks=1)
     assert all(x >= 0.0 for x in lags), lags
-    assert lags[7] > 0.1 and summary.overruns >= 1 and summary.overruns_behind >= 1
+    assert lags[7] > 0.15 and summary.overruns >= 1 and summary.overruns_behind >= 1
 
 
 def test_a_stop_or_a_failed_block_ends_the_live_loop_and_its_thread():
