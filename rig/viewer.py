@@ -42,13 +42,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 
-from . import viewer_data as vd
-from . import wire
-from . import wire_pb2 as pb
-from .viewer_axes import Axes2D, nice_limit
+# `--save` streams without the footer and Sink.close writes it (rerun rrd optimize), so the
+# file sink's warning that the file has none is off, unless the user sets RUST_LOG (read
+# when rerun is imported; "warn" is the level of rerun's Python SDK without it)
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
+
+import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
+
+from . import viewer_data as vd  # noqa: E402
+from . import wire  # noqa: E402
+from . import wire_pb2 as pb  # noqa: E402
+from .viewer_axes import Axes2D, nice_limit  # noqa: E402
 
 APP_ID = "virtual-rotor-rig"
 TIMELINE = "time"                       # the data clock (epoch ns of the samples)

@@ -94,6 +94,7 @@ def from_log(log):
 def test_view_from_a_log_verifies_and_holds_what_the_layout_shows(from_log):
     rrd, err = from_log
     assert "x real time" in err and "0 blocks missing, 0 undecodable" in err
+    assert "write_footer" not in err              # the file gets its footer at the end: no warning
     v = subprocess.run([viewer.rerun_executable(), "rrd", "verify", str(rrd)], env=ENV, capture_output=True,
                        text=True, timeout=120)
     assert v.returncode == 0, v.stdout + v.stderr
