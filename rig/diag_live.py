@@ -32,7 +32,36 @@ class _Channel:
     next_due_ns: int | None = None
     f_m_track: float | None = None
     sequence: int = 0
-    detected: bool = False
+
+
+# The alarm a channel's terminal line reports, latched over its windows' decisions as
+# condition-monitoring systems do (an alarm delay and a reset hold): raised after
+# ALARM_ON_WINDOWS detected windows in a row (1 s at the 0.5 s hop: one window's P_FA of
+# 2e-6 becomes ~4e-12), cleared after ALARM_OFF_WINDOWS clear windows in a row (3 s). Near
+# the threshold the per-window decision flips about once a second over a ramp; the reports
+# on the bus keep every window's own decision.
+ALARM_ON_WINDOWS = 2
+ALARM_OFF_WINDOWS = 6
+
+
+@dataclass
+class Alarm:
+    """A latched alarm over a stream of per-window decisions."""
+    on_after: int = ALARM_ON_WINDOWS
+    off_after: int = ALARM_OFF_WINDOWS
+    active: bool = False
+    _run: int = 0                          # windows in a row that disagree with ``active``
+
+    def update(self, detected: bool) -> str | None:
+        """Feed one window's decision; "raised" or "cleared" when the alarm changes."""
+        if detected == self.active:
+            self._run = 0
+            return None
+        self._run += 1
+        if self._run < (self.off_after if self.active else self.on_after):
+            return None
+        self.active, self._run = detected, 0
+        return "raised" if detected else "cleared"
 
 
 MAX_RATE_HZ = 1e7          # a block claiming more is not from a DAQ: skipped

@@ -245,8 +245,9 @@ def simulate_to_mcap(cfg: dict, profile: Profile, out: Path, *, rig_id: str, pro
 def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s: float,
                   params, channels: list[str] | None = None) -> int:
     """``rig diagnose --live``: reports on ``rig/<id>/diag/<channel>`` for every window, an
-    alert line when a channel's decision changes; until SIGINT/SIGTERM or the rig finishes."""
-    from .diag_live import LiveAnalyzer
+    alert line when a channel's latched alarm (:class:`rig.diag_live.Alarm`) is raised or
+    cleared; until SIGINT/SIGTERM or the rig finishes."""
+    from .diag_live import Alarm, LiveAnalyzer
 
     rid = cfg["rig"]["id"]
     analyzer = LiveAnalyzer(window_s=window_s, hop_s=hop_s, params=params, rig_id=rid,
@@ -254,6 +255,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
     session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
     pubs: dict[str, object] = {}
     n_reports, latencies = 0, []
+    alarms: dict[str, Alarm] = {}             # per channel, latched (ALARM_ON/OFF_WINDOWS)
     reason = "stopped"
     try:
         # a monitor must never slow the rig down: when it falls behind, samples are dropped
@@ -300,9 +302,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
                     p.put(rep.SerializeToString())
                     n_reports += 1
                     latencies.append(rep.latency_s)
-                    c = analyzer.ch[rep.channel]
-                    if rep.detected != c.detected:
-                        c.detected = rep.detected
+                    if alarms.setdefault(rep.channel, Alarm()).update(rep.detected):
                         _alert(rep)
             else:
                 reason = stop.reason or "stopped"

@@ -88,3 +88,14 @@ def test_a_gap_restarts_the_window_instead_of_splicing():
     assert reps[0].t_end_ns - 10**18 == pytest.approx(1.0e9, abs=0.05e9)
     later = [r for r in reps[1:]]
     assert all(r.t_start_ns - 10**18 >= 1.2e9 for r in later)
+
+
+def test_alarm_needs_two_detected_windows_in_a_row_and_six_clear_ones_to_reset():
+    from rig.diag_live import Alarm
+
+    a = Alarm(on_after=2, off_after=6)
+    flips = [True, False, True, False, True, True]            # a decision flipping near threshold
+    assert [a.update(d) for d in flips] == [None] * 5 + ["raised"]
+    assert [a.update(d) for d in [False] * 5 + [True]] == [None] * 6   # a clear run broken: still up
+    assert [a.update(d) for d in [False] * 6] == [None] * 5 + ["cleared"]
+    assert not a.active
