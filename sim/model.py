@@ -236,7 +236,11 @@ def build_model(cfg: dict) -> Model:
             if key.endswith("_shape") and key[:-6] not in sup_names:
                 seat_map[key[:-6]] = np.asarray(data[key], float).reshape(2, len(f))
 
-    # ---- supports: journal —bearing— housing —K— seat
+    # ---- supports: journal —bearing— housing —K— seat (the casing, or with
+    # stator.frameN.carries_support the frame's modal mass: housing —K— frame —k— casing)
+    carried = {fr["support"] for fname, fr in st.items()
+               if model_kind == "lumped" and fname.startswith("frame") and isinstance(fr, dict)
+               and fr.get("carries_support", False) and fr["modal_mass"] > 0 and fr["stiffness"] > 0}
     crb = crb_j = crb_h = None
     frame_dofs: dict[str, np.ndarray] = {}
     for s, sup in supports.items():
@@ -257,7 +261,9 @@ def build_model(cfg: dict) -> Model:
                 asm.spring(j[:2], h, film, which="Cf")
         else:
             asm.spring(j[:2], h, sup["bearing_stiffness"])
-        if model_kind == "modal" and s in seat_map:
+        if model_kind == "lumped" and s in carried:
+            pass   # K stands on the frame's modal mass: joined below, with the frame
+        elif model_kind == "modal" and s in seat_map:
             B = np.zeros((2, asm.n))
             B[:, h] = -np.eye(2)
             B[:, modal_idx] = seat_map[s]
@@ -281,6 +287,8 @@ def build_model(cfg: dict) -> Model:
             k = fr["stiffness"] * fr["stiffness_scale"]
             asm.spring(fn, stations[fr["support"]], k * fr["coupling"])
             asm.spring(fn, seat_of[fr["support"]], k * (1.0 - fr["coupling"]))
+            if fr["support"] in carried:
+                asm.spring(stations[fr["support"]], fn, supports[fr["support"]]["stiffness"])
             stations[fname] = fn
             frame_dofs[fname] = fn
     elif model_kind == "modal":
