@@ -87,3 +87,25 @@ def test_craig_bampton_keeps_linear_modes(model):
     for f in f_full:
         assert np.min(np.abs(f_red - f)) / f < 0.005
     assert len(b) == 6
+
+
+def test_frame_carrying_the_support_takes_the_housing_into_its_mode(model):
+    """``stator.frame3.carries_support``: the support stiffness stands on the frame's modal
+    mass (housing —K3— frame —k— casing), so in the 3# Frame mode the housing moves with the
+    frame; beside it (the default) the housing moves a few per cent of the frame."""
+    from sim.model import station_matrix
+
+    def housing_over_frame(m):
+        md = modal.modes(m, 0.0, fmax_hz=2000.0)
+        k = int(np.argmax(md.frame_share))
+        _, O = station_matrix(m, ("support3", "frame3"))
+        a = np.abs(O @ md.shapes[:, k])
+        return np.hypot(a[0], a[1]) / np.hypot(a[2], a[3])
+
+    assert housing_over_frame(model) < 0.05
+    cfg = load_config(sets=["stator.frame3.carries_support=true", "stator.frame3.modal_mass=24",
+                            "stator.frame3.coupling=0.3", "support3.housing_mass=4",
+                            "stator.frame3.stiffness=1.897e8"])   # tuned to 337.6 Hz (bench study)
+    m = build_model(cfg)
+    assert modal.stator_mode(m) == pytest.approx(337.6, rel=0.01)
+    assert housing_over_frame(m) > 0.8
