@@ -86,7 +86,9 @@ def test_supercritical_the_f_m_line_stands_out_at_frame3(at_5600):
 
 @pytest.mark.xfail(strict=True, reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
                    "−7..−2 dB over the floor against a 12 dB threshold; at support3 the f_M band is "
-                   "broadband (one window's strongest line at 404 Hz, none in the other); see the README")
+                   "broadband (one window's strongest line at 404 Hz, none in the other); with a 300 N·s/m "
+                   "film f_M ± f_r stand 10–13 dB out but the detector takes a 112 Hz whirl line "
+                   "for f_M; see the README (parameter study)")
 def test_supercritical_f_m_and_sidebands_detected_at_frame3_and_support3(at_5600):
     for s in ("frame3", "support3"):
         assert all(w["detected"] and abs(w["f_m_hz"] - 337.6) < 10 for w in at_5600[s]), s
@@ -132,7 +134,8 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
 
 @pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.06 %, disk2 0.5 %, "
                    "support3 6 %, support3 sidebands 14 %/5 % against the paper's 2.5/19.2/101.2 % "
-                   "and 52.2/59.7 %")
+                   "and 52.2/59.7 %; no stator/housing/bearing value of the README's parameter study "
+                   "lifts disk2 above 1 %")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     r = _ratios(at_5600, _f_m(at_5600))
     for s, paper in PAPER_RATIOS_5600.items():
