@@ -12,6 +12,10 @@ Reconnection: zenoh retries a lost link to its ``connect`` endpoints forever (cl
 peer alike); ``RECONNECT_RETRY`` makes it retry quickly, also in a user's file that sets
 no ``connect/retry``. Samples published while a node is cut off go nowhere: the sequence
 numbers show the gap to every subscriber, ``Uplink`` tells the node itself.
+
+A link that stalls without closing (a frozen router, a pulled cable) is closed by zenoh
+when its lease runs out (``LEASE_MS``); until then what is published waits in the
+socket and is lost with it.
 """
 
 from __future__ import annotations
@@ -36,6 +40,20 @@ RECONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase
 # back before it counts as gone: nodes retry on their own period (ours 0.5 s, zenoh's
 # default up to 4 s), with room to spare. A killed node is declared gone this much later.
 REJOIN_S = 5.0
+# A link is closed when nothing came from the other side for the lease the other side
+# announced (transport/link/tx/lease); idle, each side sends a keep-alive every lease /
+# keep_alive. zenoh's default is 10 s: a frozen router goes unnoticed that long, and the
+# rig's blocks written into the stalled link meanwhile (~2.6 MB at 25.6 kHz, which the
+# sockets hold without a word) are lost when it closes. Ours: 3 s, 40x the longest pause
+# measured in a node (the recorder's GC, before gc.freeze, up to 70 ms; the soak's p99
+# publish lag 79 ms). A stalled link whose sockets fill before its lease ends (~20 MB
+# here, in 1-2 s at 10-20 MB/s) holds a BLOCK put, and stays open, until zenoh's
+# wait_before_close (transport/link/tx/queue/congestion_control/block: 5 s) ends both; that
+# one is left at its default, since for a link that is alive but whose consumer takes
+# nothing for that long it drops the sample without a word. The router announces its
+# own lease: examples/zenoh set the same.
+LEASE_MS = 3000
+KEEP_ALIVE = 4          # zenoh's default: a keep-alive every 0.75 s on an idle link
 
 
 class BusError(ValueError):
@@ -57,6 +75,8 @@ def _base_config() -> zenoh.Config:
     # samples were lost although publishers BLOCK (bench/bench_zenoh_shm.py): off, so that
     # back-pressure reaches the publisher through the socket like any other sample
     c.insert_json5("transport/shared_memory/enabled", "false")
+    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    c.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     return _with_retry(c)
 
 
@@ -77,6 +97,12 @@ def load_zenoh_config(path: str | Path) -> zenoh.Config:
         return _with_retry(zenoh.Config.from_json5(text))
     except Exception as e:  # zenoh raises ZError with a multi-line message
         raise BusError(f"zenoh config '{path}': {_why(e)}") from None
+
+
+def lease_s(zenoh_config: str | Path | None = None) -> float:
+    """The link lease (s) a node with this config announces (ours, or the file's)."""
+    c = _base_config() if zenoh_config is None else load_zenoh_config(zenoh_config)
+    return json.loads(c.get_json("transport/link/tx/lease")) / 1e3
 
 
 def open_session(zenoh_config: str | Path | None = None, *,

@@ -232,3 +232,15 @@ def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr
     assert r.stderr.startswith(f"rig: error: zenoh config '{cfg}': Unable to connect"), r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and " at /" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sessions_and_the_example_configs_announce_our_lease():
+    """A frozen node is told after the lease its peer announces: ours everywhere."""
+    import json
+    from pathlib import Path
+
+    assert bus.lease_s() == bus.LEASE_MS / 1e3
+    examples = sorted((Path(__file__).resolve().parents[1] / "examples" / "zenoh").glob("*.json5"))
+    assert len(examples) >= 8
+    for f in examples:
+        assert json.loads(zenoh.Config.from_file(str(f)).get_json("transport/link/tx/lease")) == bus.LEASE_MS, f
