@@ -15,7 +15,7 @@ numbers show the gap to every subscriber, ``Uplink`` tells the node itself.
 
 A link that stalls without closing (a frozen router, a pulled cable) is closed by zenoh
 when its lease runs out (``LEASE_MS``); until then what is published waits in the
-socket and is lost with it.
+socket and is lost with it. ``Sender`` keeps a paced publisher going meanwhile.
 """
 
 from __future__ import annotations
@@ -369,6 +369,74 @@ class Uplink:
             self.lost_at = now
             return "lost"
         return None
+
+
+class Sender:
+    """Puts on a thread of its own, so that a put that blocks (a stalled link whose queue
+    is full: zenoh holds a BLOCK put until there is room or the link closes) never holds up
+    a paced caller. ``send`` hands a batch of (publisher, payload) and waits up to ``wait_s``
+    for it to leave (so that, normally, the caller's next computation does not compete with
+    the puts for the GIL); batches handed meanwhile queue behind it, and once the oldest one has
+    waited ``hold_s`` new ones are refused (``send`` returns False, the caller counts them)."""
+
+    def __init__(self, *, wait_s: float, hold_s: float, clock: Callable[[], float] = time.monotonic):
+        self.wait_s, self.hold_s, self._clock = wait_s, hold_s, clock
+        self._queue: collections.deque = collections.deque()      # (handed at, batch)
+        self._cv = threading.Condition()
+        self._handed = self._done = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="bus-sender", daemon=True)
+        self._thread.start()
+
+    def stuck_s(self) -> float:
+        """How long the oldest batch not yet sent has waited (0 when none waits)."""
+        with self._cv:
+            return self._clock() - self._queue[0][0] if self._queue else 0.0
+
+    def send(self, batch: list) -> bool:
+        """Hand ``batch``; False when refused (the link took nothing for ``hold_s``)."""
+        with self._cv:
+            now = self._clock()
+            if self._queue and now - self._queue[0][0] > self.hold_s:
+                return False
+            self._queue.append((now, batch))
+            self._handed += 1
+            mine = self._handed
+            self._cv.notify_all()
+            if len(self._queue) == 1:         # behind a stuck batch, waiting would only cost the pace
+                self._cv.wait_for(lambda: self._done >= mine, self.wait_s)
+        return True
+
+    def flush(self, timeout_s: float) -> bool:
+        """Wait until everything handed has left (up to ``timeout_s``); True when it has."""
+        with self._cv:
+            return self._cv.wait_for(lambda: self._done >= self._handed, timeout_s)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Send what is queued (up to ``timeout_s``), then stop the thread (never waits
+        longer: a put stuck in a stalled link is left to zenoh)."""
+        self.flush(timeout_s)
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        self._thread.join(0.1)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: self._queue or self._closed)
+                if not self._queue:
+                    return
+                _, batch = self._queue[0]
+            for pub, payload in batch:
+                try:
+                    pub.put(payload)
+                except zenoh.ZError:
+                    pass                      # undeclared or closed meanwhile: nowhere to go
+            with self._cv:
+                self._queue.popleft()
+                self._done += 1
+                self._cv.notify_all()
 
 
 class StopFlag:

@@ -244,3 +244,38 @@ def test_sessions_and_the_example_configs_announce_our_lease():
     assert len(examples) >= 8
     for f in examples:
         assert json.loads(zenoh.Config.from_file(str(f)).get_json("transport/link/tx/lease")) == bus.LEASE_MS, f
+
+
+class _StuckPublisher:
+    """A publisher whose put blocks until ``free`` is set (a stalled link's full queue)."""
+
+    def __init__(self):
+        self.free, self.got = threading.Event(), []
+
+    def put(self, data):
+        self.free.wait()
+        self.got.append(data)
+
+
+def test_sender_waits_for_a_put_only_briefly_queues_behind_a_stuck_one_then_refuses():
+    pub = _StuckPublisher()
+    pub.free.set()
+    s = bus.Sender(wait_s=0.1, hold_s=0.3)
+    assert s.send([(pub, b"a"), (pub, b"b")]) and pub.got == [b"a", b"b"]   # waited: already out
+    pub.free.clear()
+    t = time.monotonic()
+    assert s.send([(pub, b"c")]) and 0.09 < time.monotonic() - t < 0.25     # stuck: waited wait_s only
+    t = time.monotonic()
+    assert s.send([(pub, b"d")]) and time.monotonic() - t < 0.05            # queued behind it, no wait
+    time.sleep(0.25)
+    assert s.stuck_s() > 0.3
+    assert not s.send([(pub, b"e")])                                        # stuck past hold_s: refused
+    pub.free.set()
+    assert s.flush(2.0) and pub.got == [b"a", b"b", b"c", b"d"] and s.stuck_s() == 0.0
+    assert s.send([(pub, b"f")]) and pub.got[-1] == b"f"                    # taken again
+    pub.free.clear()
+    s.send([(pub, b"g")])
+    t = time.monotonic()
+    s.close(timeout_s=0.2)                                                  # a stuck put does not hold close
+    assert time.monotonic() - t < 0.5
+    pub.free.set()

@@ -402,3 +402,46 @@ def test_the_rigs_link_dropped_the_recorder_waits_for_it_and_counts_the_gap(tmp_
     err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, link_drop=True)
     assert "record: cut off" not in err and "diagnose: cut off" not in diag_log   # theirs held
     _figures("link drop", err, rig_log, rig_out, _assert_gaps_exact(err, out))
+
+
+def test_a_publisher_on_a_frozen_router_never_holds_up_its_caller(tmp_path):
+    """A router frozen under 400 kB samples every 20 ms: the sockets fill within 2 s and
+    zenoh's put blocks (until its 5 s wait_before_close ends it and the link), but through
+    ``bus.Sender`` the caller never waits longer than its ``wait_s``; batches that find the
+    put stuck for ``hold_s`` are refused (counted by the caller), and once the link is
+    closed the put returns and sends are taken again, the router still frozen."""
+    port = int(_free_endpoint().rsplit(":", 1)[1])
+    router_cfg, client_cfg = tmp_path / "router.json5", tmp_path / "client.json5"
+    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
+    client_cfg.write_text((EXAMPLES / "client.json5").read_text().replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    router = _router(router_cfg, port)
+    a, b = bus.open_session(client_cfg), bus.open_session(client_cfg)
+    sender = bus.Sender(wait_s=0.02, hold_s=0.5)
+    try:
+        sub = b.declare_subscriber("rig/t/sensor/x", lambda s: None)
+        pub = bus.data_publisher(a, "rig/t/sensor/x", "rig.v1.SampleBlock")
+        assert bus.wait_for_subscribers(pub, 5.0)
+        router.send_signal(signal.SIGSTOP)
+        t0, sends = time.monotonic(), []                     # (since the freeze, took, taken, routers)
+        while time.monotonic() - t0 < 9.0:
+            t = time.monotonic()
+            ok = sender.send([(pub, b"\0" * 400_000)])
+            sends.append((t - t0, time.monotonic() - t, ok, bus.routers(a)))
+            time.sleep(max(0.0, 0.02 - (time.monotonic() - t)))
+        sub.undeclare()
+    finally:
+        router.send_signal(signal.SIGCONT)
+        sender.close()
+        a.close()
+        b.close()
+        router.kill()
+        router.wait()
+    took = max(s[1] for s in sends)
+    refused = [s[0] for s in sends if not s[2]]
+    lost = next((s[0] for s in sends if s[3] == 0), None)                # zenoh closed the link
+    assert took < 0.1, took                                              # the caller kept its pace
+    assert refused and refused[0] < 3.0, refused[:3]                     # the put got stuck
+    assert lost is not None and lost < 8.0, lost
+    assert all(s[2] for s in sends if s[0] > lost + 0.1)                 # taken again, into no link
+    print(f"\nfrozen router: refused from {refused[0]:.2f} s ({len(refused)} batches), link lost at "
+          f"{lost:.2f} s, longest send {took * 1e3:.0f} ms")
