@@ -15,10 +15,18 @@ Cut off from its router (a restart, a link drop), the rig goes on at its pace: z
 nowhere to send the blocks, so they are lost to every subscriber (the sequence numbers
 show it) while zenoh reconnects. The rig counts them and says so, on its terminal and in
 the ``message`` of its next statuses.
+
+A link that stalls without closing (a frozen router) takes blocks into its socket until
+its lease ends, then loses them: the rig cannot tell which arrived, so it counts those
+published in the lease before the cut (before the put that got stuck, if one did) as
+"up to N before"; the recorder's gap is exact. Publishing goes through ``bus.Sender``:
+once a stalled link's queue is full, a put waits there, not the rig; blocks that find the
+link stuck for ``HOLD_S`` are dropped, counted.
 """
 
 from __future__ import annotations
 
+import collections
 import gc
 import json
 import queue
@@ -42,6 +50,11 @@ if TYPE_CHECKING:
 # up to ~160 ms (a garbage collection, a monitor's burst on the shared cores) leaves no block
 # late; more would only hold more memory (~50 kB a block) and more discarded work at a stop.
 AHEAD_BLOCKS = 5
+# How long the rig lets its blocks queue behind a put that does not return before it drops
+# new ones: longer than any pause of a consumer that keeps up (the soak's p99 lag was 79
+# ms), shorter than the lease (bus.LEASE_MS), so every block still queued when a stalled
+# link closes was published within the lease and is counted among those "up to N before".
+HOLD_S = 2.0
 
 
 @dataclass
@@ -172,26 +185,34 @@ class LiveSummary:
     cut_off_blocks: int = 0               # blocks published while cut off from the router
     outages: list[float] = field(default_factory=list)   # their durations (s)
     overruns_behind: int = 0              # overruns of blocks not computed by their due time
+    at_risk_blocks: int = 0               # published in the lease before a cut: maybe lost
+    dropped_blocks: int = 0               # not published: the link took nothing for HOLD_S
 
 
 def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: bus.StopFlag,
-             status_period_s: float = 0.5, wait_subscribers_s: float = 0.0,
+             status_period_s: float = 0.5, wait_subscribers_s: float = 0.0, lease_s: float = bus.LEASE_MS / 1e3,
              progress: Callable[[float, float, float], None] | None = None,
              log: Callable[[str], None] = lambda line: None,
              ahead_blocks: int = AHEAD_BLOCKS) -> LiveSummary:
     """Publish ``source`` paced to the wall clock until its end or ``stop``; the blocks are
-    computed up to ``ahead_blocks`` ahead in a thread of their own."""
+    computed up to ``ahead_blocks`` ahead in a thread of their own. ``lease_s``: the link's
+    lease, how far back a stalled link may have lost blocks."""
     rid = source.rig_id
     pubs: dict[str, object] = {}
-
+    sender = bus.Sender(wait_s=source.block_s / 2, hold_s=HOLD_S)
     sent = [0]
 
-    def publish(m: wire.Outgoing) -> None:
-        sent[0] += 1
-        p = pubs.get(m.topic)
-        if p is None:
-            p = pubs[m.topic] = bus.data_publisher(session, m.topic, m.schema)
-        p.put(m.data)
+    def publish(*msgs: wire.Outgoing) -> bool:
+        """Hand ``msgs`` to the sender as one batch; False when it refused them."""
+        batch = []
+        for m in msgs:
+            p = pubs.get(m.topic)
+            if p is None:
+                p = pubs[m.topic] = bus.data_publisher(session, m.topic, m.schema)
+            batch.append((p, m.data))
+        ok = sender.send(batch)
+        sent[0] += len(msgs) if ok else 0
+        return ok
 
     first_key = wire.topic(rid, "sensor", wire.CHANNELS[0])
     if wait_subscribers_s > 0:
@@ -214,9 +235,11 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     status_args = dict(speed_factor=speed_factor)
     publish(source.status(state="starting", wall_ns=time.time_ns(), sim_s=0.0, lag_s=0.0, overruns=0,
                           blocks=0, rpm=float(source.profile.rpm[0]), **status_args))
-    n_blocks = cut_blocks = 0
+    n_blocks = cut_blocks = at_risk = dropped = 0
+    handed: collections.deque[float] = collections.deque()   # when the blocks of the last lease went
     uplink = bus.Uplink()
-    note = ""                                 # for the statuses, once something was lost
+    notes: dict[str, str] = {}                # for the statuses, once something was lost
+    note, dropping = "", False
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
     ahead = Ahead(source.blocks(), ahead_blocks)    # after start_ns: the blocks' times derive from it
@@ -234,17 +257,36 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
             if stop.wait(pacer.wait_s(blk.t_end_s)):
                 reason = stop.reason or "stopped"
                 break
-            change = uplink.update(bus.routers(session), pacer.clock())
+            now = pacer.clock()
+            while handed and handed[0] < now - sender.stuck_s() - lease_s - source.block_s:
+                handed.popleft()
+            change = uplink.update(bus.routers(session), now)
             if change == "lost":
-                log(f"rig: cut off from the router at t = {blk.t_end_s:.2f} s; blocks are lost until zenoh reconnects")
+                at_risk += len(handed)
+                log(f"rig: cut off from the router at t = {blk.t_end_s:.2f} s; blocks are lost until zenoh reconnects,"
+                    f" and up to {len(handed)} published in the {lease_s:g} s before (a stalled link's lease)")
+                handed.clear()
             elif change == "back":
-                note = f"{cut_blocks} blocks published while cut off from the router"
-                log(f"rig: back on the router after {uplink.outages[-1]:.1f} s; {note}")
-            for m in blk.messages:
-                publish(m)
+                notes["cut"] = f"{cut_blocks} blocks published while cut off from the router, up to {at_risk} before"
+                log(f"rig: back on the router after {uplink.outages[-1]:.1f} s; {notes['cut']}")
+            ok = publish(*blk.messages)
+            if ok:
+                if not uplink.cut_off:
+                    handed.append(now)
+                if dropping:
+                    dropping = False
+                    log(f"rig: the link takes blocks again at t = {blk.t_end_s:.2f} s; {notes['dropped']}")
+            else:
+                if not dropping:
+                    dropping = True
+                    log(f"rig: the link took nothing for {HOLD_S:g} s at t = {blk.t_end_s:.2f} s; "
+                        "blocks are dropped (counted) until it does")
+                dropped += 1
+                notes["dropped"] = f"{dropped} blocks dropped: the link took nothing for {HOLD_S:g} s"
+            note = "; ".join(notes.values())
             lag = pacer.published(blk.t_end_s, computed_late=computed_late)
             n_blocks += 1
-            cut_blocks += uplink.cut_off
+            cut_blocks += ok and uplink.cut_off
             sim_s, rpm = blk.t_end_s, blk.rpm
             if pacer.clock() - t_status >= status_period_s:
                 t_status = pacer.clock()
@@ -258,14 +300,16 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
                               overruns=pacer.overruns, blocks=n_blocks, rpm=rpm, message=reason,
                               **status_args))
         wall_s = pacer.clock() - pacer.t0
+        sender.flush(HOLD_S)
         time.sleep(0.2)   # let the last samples leave before the token goes
     finally:
         sys.setswitchinterval(switch)
         gc.unfreeze()
         ahead.close()
+        sender.close()
         queryable.undeclare()
         tok.undeclare()
         for p in pubs.values():
             p.undeclare()
     return LiveSummary(n_blocks, sim_s, wall_s, pacer.overruns, p50, p99,
-                       sent[0], reason, cut_blocks, list(uplink.outages), pacer.overruns_behind)
+                       sent[0], reason, cut_blocks, list(uplink.outages), pacer.overruns_behind, at_risk, dropped)

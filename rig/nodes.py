@@ -103,11 +103,17 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
         print(f"rig '{rig_id}': {source.duration_s:g} s, {speeds} rpm, blocks of {source.block_s * 1e3:.0f} ms at "
               f"×{speed_factor:g} wall-clock pace, on zenoh (keys rig/{rig_id}/...)", file=sys.stderr)
         with stop_on_signals() as stop:
-            summary = _run_live(source, session, speed_factor, stop, recorder is not None)
+            summary = _run_live(source, session, speed_factor, stop, recorder is not None,
+                                bus.lease_s(zenoh_config))
         if sys.stderr.isatty():
             print(file=sys.stderr)
         cut = (f"; {summary.cut_off_blocks} blocks published while cut off from the router "
-               f"({', '.join(f'{o:.1f}' for o in summary.outages)} s)" if summary.outages else "")
+               f"({', '.join(f'{o:.1f}' for o in summary.outages)} s), up to {summary.at_risk_blocks} before"
+               if summary.outages else "")
+        if summary.dropped_blocks:
+            from .live import HOLD_S
+
+            cut += f"; {summary.dropped_blocks} blocks dropped (the link took nothing for {HOLD_S:g} s)"
         print(f"rig: {summary.blocks} blocks, {summary.sim_s:.1f} s simulated in {summary.wall_s:.1f} s wall;"
               f" publish lag p50 {summary.lag_p50_ms:.1f} ms, p99 {summary.lag_p99_ms:.1f} ms;"
               f" {summary.overruns} overruns ({summary.overruns_behind} with the simulation behind){cut}"
@@ -123,11 +129,11 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
     return 0
 
 
-def _run_live(source, session, speed_factor, stop, wait):
+def _run_live(source, session, speed_factor, stop, wait, lease_s):
     from .live import run_live
 
     tty = sys.stderr.isatty()
-    return run_live(source, session, speed_factor=speed_factor, stop=stop,
+    return run_live(source, session, speed_factor=speed_factor, stop=stop, lease_s=lease_s,
                     wait_subscribers_s=5.0 if wait else 0.0, progress=_status_printer(),
                     log=lambda line: print(("\n" if tty else "") + line, file=sys.stderr, flush=True))
 

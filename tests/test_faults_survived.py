@@ -1,5 +1,5 @@
 """Faults the nodes survive: the rig killed mid-run, the disk filling up under the recorder,
-the zenoh router restarted under rig and recorder."""
+the zenoh router restarted or frozen under rig and recorder."""
 
 import errno
 import os
@@ -291,12 +291,17 @@ def _shut(s: socket.socket) -> None:
         pass
 
 
-def _through_an_outage(tmp_path, *, link_drop: bool):
+STALL_S = 4.5          # a frozen router: past the 3 s lease (rig.bus.LEASE_MS, examples/zenoh)
+
+
+def _through_an_outage(tmp_path, *, outage: str):
     """Rig, recorder and live diagnostics as clients of a router (examples/zenoh, ports
-    made local). Once the rig publishes, either the router is SIGKILLed for 1.5 s and
-    restarted on its port (every node's link closes), or (``link_drop``) only the rig's
-    link, which goes through a ``_Proxy``, is cut for 1.5 s. No node is restarted; the rig
-    is stopped (SIGTERM) 3 s after the recorder saw data again. Returns the logs and file."""
+    made local). Once the rig publishes: ``restart``, the router SIGKILLed for 1.5 s and
+    restarted on its port (every node's link closes); ``link``, only the rig's link, which
+    goes through a ``_Proxy``, cut for 1.5 s; ``stall``, the router frozen (SIGSTOP) for
+    ``STALL_S`` and resumed: the links stay open, carry nothing, and end with their lease.
+    No node is restarted; the rig is stopped (SIGTERM) 3 s after the recorder saw data
+    again. Returns the logs and file."""
     port = int(_free_endpoint().rsplit(":", 1)[1])
     router_cfg = tmp_path / "router.json5"
     router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
@@ -305,7 +310,7 @@ def _through_an_outage(tmp_path, *, link_drop: bool):
     client_cfg.write_text(client.replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
     out = tmp_path / "r.mcap"
     procs = [_router(router_cfg, port)]
-    proxy = _Proxy(port) if link_drop else None
+    proxy = _Proxy(port) if outage == "link" else None
     rig_cfg.write_text(client.replace("tcp/hostA:7447", f"tcp/127.0.0.1:{proxy.port if proxy else port}"))
 
     def node(*args, cfg=client_cfg) -> tuple[subprocess.Popen, _Lines]:
@@ -328,6 +333,10 @@ def _through_an_outage(tmp_path, *, link_drop: bool):
             proxy.cut()
             time.sleep(1.5)
             proxy.restore()
+        elif outage == "stall":
+            procs[0].send_signal(signal.SIGSTOP)
+            time.sleep(STALL_S)
+            procs[0].send_signal(signal.SIGCONT)
         else:
             procs[0].send_signal(signal.SIGKILL)
             procs[0].wait()
@@ -344,6 +353,7 @@ def _through_an_outage(tmp_path, *, link_drop: bool):
     finally:
         for p in procs:
             if p.poll() is None:
+                p.send_signal(signal.SIGCONT)                          # a frozen router dies too
                 p.kill()
                 p.wait()
         if proxy:
@@ -354,12 +364,16 @@ def _through_an_outage(tmp_path, *, link_drop: bool):
     assert "finished: publishers finished" in err, err                    # not "left the network"
     assert "rig: cut off from the router" in rig_log and "rig: back on the router" in rig_log, rig_log
     assert out.stat().st_size > size_at_gap + 200_000                     # data after the gap
+    sim_s, wall_s = map(float, re.search(r"([\d.]+) s simulated in ([\d.]+) s wall", rig_out).groups())
+    assert wall_s - sim_s < 0.5, rig_out                                  # the rig kept its pace
     return err, rig_log, rig_out, diag_log, out
 
 
-def _assert_gaps_exact(err: str, out: Path) -> dict[str, int]:
+def _assert_gaps_exact(err: str, out: Path, rig_out: str) -> dict[str, int]:
     """The recorder's gap lines and summary against the file: per topic exactly the blocks
-    and samples the file lacks, and every message it received is in the file."""
+    and samples the file lacks, and every message it received is in the file. The rig's
+    own count brackets it: at least the blocks it published cut off (or dropped), at most
+    those plus the ones it published in the lease before the cut."""
     seqs, missing, samples, per_block, notes, n_messages = _log_truth(out)
     reported, reported_samples = {}, {}
     for key, blocks, n in GAP_LINE.findall(err):
@@ -376,6 +390,9 @@ def _assert_gaps_exact(err: str, out: Path) -> dict[str, int]:
     assert m and int(m[1]) == n_messages, err                        # nothing received was lost
     assert int(m[2]) == sum(missing.values()) and int(m[3]) == sum(samples.values())
     assert any("blocks published while cut off from the router" in s for s in notes)   # the rig's word, in the file
+    cut, risk = map(int, re.search(r"(\d+) blocks published while cut off .* up to (\d+) before", rig_out).groups())
+    dropped = int(m[1]) if (m := re.search(r"(\d+) blocks dropped", rig_out)) else 0
+    assert all(cut + dropped <= missing[k] <= cut + dropped + risk for k in sensors), (missing, rig_out)
     return missing
 
 
@@ -390,18 +407,30 @@ def test_router_restart_nodes_reconnect_and_the_gap_is_counted_exactly(tmp_path)
     """The router SIGKILLed for 1.5 s and restarted: rig, recorder and diagnostics all lose
     their link and reconnect by themselves; the recording goes on after the gap, which the
     recorder reports exactly, and it finishes a valid file when the rig ends."""
-    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, link_drop=False)
+    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, outage="restart")
     assert "record: cut off from the router" in err and "record: back on the router after" in err, err
     assert "diagnose: back on the router" in diag_log, diag_log
-    _figures("router restart", err, rig_log, rig_out, _assert_gaps_exact(err, out))
+    _figures("router restart", err, rig_log, rig_out, _assert_gaps_exact(err, out, rig_out))
 
 
 def test_the_rigs_link_dropped_the_recorder_waits_for_it_and_counts_the_gap(tmp_path):
     """Only the rig's link cut for 1.5 s (the recorder keeps its router): the recorder sees
     the rig's token vanish, waits for it to rejoin instead of finishing, and counts the gap."""
-    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, link_drop=True)
+    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, outage="link")
     assert "record: cut off" not in err and "diagnose: cut off" not in diag_log   # theirs held
-    _figures("link drop", err, rig_log, rig_out, _assert_gaps_exact(err, out))
+    _figures("link drop", err, rig_log, rig_out, _assert_gaps_exact(err, out, rig_out))
+
+
+def test_a_frozen_router_ends_with_the_lease_and_the_gap_is_counted_exactly(tmp_path):
+    """The router frozen (SIGSTOP) for 4.5 s, then resumed: no link closes, nothing flows.
+    After the 3 s lease every node takes its link as lost, reconnects once the router runs
+    again, and neither the rig (its pace) nor the recorder (its file) waits on the frozen
+    links; the blocks the rig wrote into them are lost, within the rig's bracket and exactly
+    as the recorder reports."""
+    err, rig_log, rig_out, diag_log, out = _through_an_outage(tmp_path, outage="stall")
+    assert "record: cut off from the router" in err and "record: back on the router after" in err, err
+    assert "diagnose: back on the router" in diag_log, diag_log
+    _figures("frozen router", err, rig_log, rig_out, _assert_gaps_exact(err, out, rig_out))
 
 
 def test_a_publisher_on_a_frozen_router_never_holds_up_its_caller(tmp_path):
