@@ -325,6 +325,7 @@ def _through_an_outage(tmp_path, *, outage: str):
         diag, diag_err = node("diagnose", "--live")
         assert diag_err.wait_for("diagnose: live on", 30), diag_err.text()
         rig, rig_err = node("run", "--rpm", "3000", "--duration", "60", "--set", "sim.settle=0.2", cfg=rig_cfg)
+        rig_stdout = _Lines(rig.stdout)
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and (not out.exists() or out.stat().st_size < 200_000):
             time.sleep(0.1)
@@ -347,7 +348,7 @@ def _through_an_outage(tmp_path, *, outage: str):
         time.sleep(3.0)                                        # the recording goes on
         diag_alive = diag.poll() is None
         rig.send_signal(signal.SIGTERM)
-        rig_out, _ = rig.communicate(timeout=30)
+        rig.wait(timeout=30)
         recorder.wait(timeout=30)
         diag.wait(timeout=30)
     finally:
@@ -358,7 +359,7 @@ def _through_an_outage(tmp_path, *, outage: str):
                 p.wait()
         if proxy:
             proxy.cut()
-    err, rig_log, diag_log = rec_err.text(), rig_err.text(), diag_err.text()
+    err, rig_log, diag_log, rig_out = rec_err.text(), rig_err.text(), diag_err.text(), rig_stdout.text()
     assert recorder.returncode == 0 and rig.returncode == 0, err + rig_log
     assert diag_alive and diag.returncode == 0, diag_log                  # live diagnostics too
     assert "finished: publishers finished" in err, err                    # not "left the network"
