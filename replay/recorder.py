@@ -18,6 +18,11 @@ A replay republishes the recorded rig's own status, "finished" included: that on
 the rig's (``node = "rig"``), not the replay's, so it does not end the recording. The
 replay node's own status is not written to the file: a recording of a replay holds the
 log's messages and nothing else (and replaying it again cannot stop a recorder early).
+
+The recorder answers queries on ``rig/<id>/recorder/received`` (``RECEIVED_KEY``) with how
+many messages it has received per topic, once everything that arrived before the query is
+taken from its inbox: a replay cut off from it asks, and sends again exactly what the
+recorder lacks (``replay.replayer``).
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ from rig import bus, wire
 
 from .snapshot import SnapshotRecorder, alarm_reason
 from .writer import LogWriter
+
+RECEIVED_KEY = "rig/{rid}/recorder/received"
 
 
 def samples_between(prev: tuple[int, int, float], t0_ns: int) -> int:
@@ -150,6 +157,10 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     listeners = [bus.listen(session, f"{rig_keys}/control/snapshot", on_control),
                  bus.listen(session, f"{rig_keys}/diag/**", on_diag)] if snap else []
     tok = bus.token(session, f"rig/{rid}/node/recorder")
+    received: dict[str, int] = {}         # per topic: messages of the publishers (not control, not replay status)
+    received_key = RECEIVED_KEY.format(rid=rid)
+    asks_queryable, asks = bus.serve_later(session, received_key)
+    me = {"id": str(session.zid()), "keys": key_expr}
     routes: dict[tuple[str, str | None], _Route | None] = {}
     uplink = bus.Uplink()
     t_quiet = None
@@ -166,17 +177,19 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 route = _route(key, schema)
                 if len(routes) < 10_000:              # keys are few; a flood of new ones is not kept
                     routes[(key, schema)] = route
+            if route is _CONTROL:
+                continue                              # commands to nodes, not data
+            received[key] = received.get(key, 0) + 1
             if route is None:
                 summary.skipped += 1
                 continue
-            if route is _CONTROL:
-                continue                              # commands to nodes, not data
             try:
                 msg = route.cls.FromString(data)
             except wire.DECODE_ERRORS:
                 summary.skipped += 1
                 continue
             if route.status and msg.node == "replay":
+                received[key] -= 1                    # the replay's own word, not the log's
                 summary.replay_status += 1
                 if msg.state == "finished":
                     finished.add((route.rig, "replay"))
@@ -222,6 +235,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             elif change == "back":
                 log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
             if not batch:
+                while asks:                         # the inbox is empty: everything that came is counted
+                    bus.answer(asks.popleft(), received_key, json.dumps({**me, "received": received}).encode())
                 if writer is not None:
                     writer.tick()
                 if snap is not None:
@@ -248,6 +263,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
         if snap is not None:
             snap.close()
         inbox.close()
+        asks_queryable.undeclare()
         watch.undeclare()
         for sub in listeners:
             sub.undeclare()

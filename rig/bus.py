@@ -300,12 +300,33 @@ def serve(session: zenoh.Session, key: str, answer: Callable[[], bytes], schema:
     return session.declare_queryable(key, on_query)
 
 
+def serve_later(session: zenoh.Session, key: str) -> tuple[object, collections.deque]:
+    """A queryable on ``key`` whose queries wait in the deque returned beside it, for the
+    owner's loop to ``answer`` when it can say something true (not on zenoh's thread)."""
+    asks: collections.deque = collections.deque()
+    return session.declare_queryable(key, asks.append), asks
+
+
+def answer(query: zenoh.Query, key: str, payload: bytes) -> None:
+    """Reply to a query kept by ``serve_later`` with JSON text, and finish it."""
+    try:
+        query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+    except zenoh.ZError:
+        pass                                  # the querier gave up (its timeout) or went
+    query.drop()
+
+
 def query(session: zenoh.Session, key: str, timeout_s: float = 2.0) -> bytes | None:
     """The first reply to a query on ``key``, or None."""
     for reply in session.get(key, timeout=timeout_s):
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
     return None
+
+
+def query_all(session: zenoh.Session, key_expr: str, timeout_s: float = 2.0) -> list[bytes]:
+    """Every reply to a query on ``key_expr`` within the timeout."""
+    return [r.ok.payload.to_bytes() for r in session.get(key_expr, timeout=timeout_s) if r.ok is not None]
 
 
 def token(session: zenoh.Session, key: str):

@@ -189,6 +189,12 @@ def test_recorder_reports_gaps_and_finishes_cleanly_on_sigterm(tmp_path):
                              "--set", f"bus.endpoint={ep}"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
     seqs = [*range(0, 10), *range(13, 20)]                       # 10, 11, 12 never sent
     s = _publish_blocks(ep, seqs)
+    from rig import bus
+
+    # what it received, per topic (the foreign sample too), for a replay that was cut off
+    (said,) = [json.loads(a) for a in bus.query_all(s, "rig/*/recorder/received", 5.0)]
+    assert said["keys"] == "rig/**" and said["id"]                # the recorder says which one it is
+    assert said["received"] == {"rig/virtual/sensor/disk1_v": len(seqs), "rig/virtual/sensor/disk1_h": 1}
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     s.close()
