@@ -11,10 +11,18 @@ again), listens for commands on ``rig/<id>/control/replay`` and reports its own
 into the log), ``speed_factor`` (the rate, 0 for ``--max``), state ``starting`` /
 ``running`` / ``paused`` / ``finished``. Recorded rig status messages are replayed as
 they are (``node = "rig"``); the two are told apart by ``node``.
+
+Nothing is published into nowhere without a word. Cut off from its router, the replay
+waits (state ``waiting``) until it is back; with no subscriber on any of its keys, it
+waits up to ``wait_subscribers_s`` (then goes on, counting what nobody heard). After a
+wait it asks the recorders that were there at its start what they received of it
+(``rig/*/recorder/received``) and sends again, in order, what they lack (``Sent``): what a
+cut destroyed in flight. At the end of the log it waits until they have it all.
 """
 
 from __future__ import annotations
 
+import collections
 import gc
 import json
 import queue
@@ -22,18 +30,26 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from rig import bus, wire
 from rig import wire_pb2 as pb
 
+from .mcapfile import LogMessage
 from .player import PlayOptions, Player, control
 from .reader import LogFiles
 
 
 SPIN_S = 0.001      # a message due within this is waited for by polling the clock
+# What the replay keeps of what it sent, to send again what a recorder lacks after a cut:
+# more than the sockets and queues between it and a recorder can hold in flight (the
+# sockets took ~20 MB under a frozen router here, zenoh's queues 2 x 64 kB per priority),
+# so that whatever a cut destroyed is still here.
+RESEND_BYTES = 64_000_000
+RECEIVED_KEYS = "rig/*/recorder/received"     # replay.recorder.RECEIVED_KEY, every rig id
+LINK_POLL_S = 0.05   # the router count is a call into zenoh: at --max, once a message cost ~10 %
 
 
 @dataclass
@@ -47,6 +63,11 @@ class ReplaySummary:
     lag_p50_ms: float
     lag_p99_ms: float
     reason: str
+    waits: list[float] = field(default_factory=list)   # seconds spent waiting, per wait
+    resent: int = 0              # messages sent again to a recorder that lacked them
+    lost: int = 0                # a recorder lacked them, and they were no longer kept
+    unheard: int = 0             # published while no subscriber matched (after the wait)
+    unconfirmed: int = 0         # a recorder still lacked them when the replay gave up
 
 
 def rig_id(topic: str) -> str | None:
@@ -66,6 +87,94 @@ def window(log: LogFiles, opts: PlayOptions) -> tuple[Callable[[str], bool] | No
     start_ns = t0_ns + int(round(opts.start_s * 1e9))
     end_ns = None if opts.end_s is None else t0_ns + int(round(opts.end_s * 1e9))
     return keep, start_ns, end_ns
+
+
+class Sent:
+    """What the replay published: a count per topic, and the last ``max_bytes`` of it kept,
+    each message with its number on its topic (1, 2, ... in publishing order)."""
+
+    def __init__(self, max_bytes: int = RESEND_BYTES):
+        self.count: dict[str, int] = {}
+        self.kept: collections.deque[tuple[LogMessage, int]] = collections.deque()
+        self.max_bytes, self._bytes = max_bytes, 0
+
+    def add(self, m: LogMessage) -> None:
+        n = self.count[m.topic] = self.count.get(m.topic, 0) + 1
+        self.kept.append((m, n))
+        self._bytes += len(m.data)
+        while self._bytes > self.max_bytes and len(self.kept) > 1:
+            self._bytes -= len(self.kept.popleft()[0].data)
+
+    def lacking(self, got: dict[str, int], keep: Callable[[str], bool]) -> tuple[int, int]:
+        """For a recorder that has the first ``got[topic]`` of each topic's messages (a link
+        delivers in order, so what it has is a prefix): (index into ``kept`` of the first
+        message it lacks, how many it lacks of those no longer kept), on the topics it ``keep``s."""
+        start, first = len(self.kept), {}
+        for i, (m, n) in enumerate(self.kept):
+            first.setdefault(m.topic, n)
+            if start == len(self.kept) and n > got.get(m.topic, 0) and keep(m.topic):
+                start = i
+        lost = sum(max(0, min(first.get(t, n + 1) - 1, n) - got.get(t, 0))
+                   for t, n in self.count.items() if keep(t))
+        return start, lost
+
+    def short(self, got: dict[str, int], keep: Callable[[str], bool]) -> int:
+        """How many of the messages sent on the topics it ``keep``s a recorder lacks."""
+        return sum(max(0, n - got.get(t, 0)) for t, n in self.count.items() if keep(t))
+
+
+def received(session, timeout_s: float = 1.0) -> dict[str, dict]:
+    """Each recorder's answer on ``RECEIVED_KEYS`` by its id: ``{"keys", "received"}``."""
+    out = {}
+    for raw in bus.query_all(session, RECEIVED_KEYS, timeout_s):
+        try:
+            a = json.loads(raw)
+            out[str(a["id"])] = {"keys": bus.key_filter(str(a["keys"])),
+                                 "received": {str(k): int(v) for k, v in a["received"].items()}}
+        except (ValueError, KeyError, TypeError, AttributeError):
+            continue                          # not a recorder's answer
+    return out
+
+
+class _Reach:
+    """Whom the replay reaches: its router (``bus.Uplink``), the subscribers its publishers
+    match (matching listeners), and the recorders that answered at its start (their counts
+    then are their baselines); ``sent`` is what it published."""
+
+    def __init__(self, session, clock: Callable[[], float]):
+        self.session, self.clock = session, clock
+        self.uplink = bus.Uplink()
+        self.matched: set[str] = set()
+        self.sent = Sent()
+        self.recorders: dict[str, dict] = {}
+        self._listeners: list = []
+        self._t_poll = -1e9
+
+    def watch(self, topic: str, pub) -> None:
+        def on(status, topic=topic) -> None:
+            (self.matched.add if status.matching else self.matched.discard)(topic)
+
+        self._listeners.append(pub.declare_matching_listener(on))
+        if pub.matching_status.matching:
+            self.matched.add(topic)
+
+    def poll(self, log_line: Callable[[str], None]) -> None:
+        """Look at the router count (at most every ``LINK_POLL_S`` while subscribers match:
+        when they all go, it may be the link), saying what changed."""
+        now = self.clock()
+        if now - self._t_poll >= (LINK_POLL_S if self.matched else 0.005):
+            self._t_poll = now
+            if self.uplink.update(bus.routers(self.session), now) == "back":
+                log_line(f"replay: back on the router after {self.uplink.outages[-1]:.1f} s")
+
+    def got(self, answers: dict[str, dict]) -> dict[str, dict[str, int]]:
+        """Per recorder (of those with a baseline) that answered: what it has of ours."""
+        return {r: {t: n - self.recorders[r]["received"].get(t, 0) for t, n in a["received"].items()}
+                for r, a in answers.items() if r in self.recorders}
+
+    def close(self) -> None:
+        for lst in self._listeners:
+            lst.undeclare()
 
 
 class _Node:
@@ -96,7 +205,9 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
            clock: Callable[[], float] = time.monotonic) -> ReplaySummary:
     """Publish ``log`` with ``opts`` until its end (every pass, with ``--loop``), a
     ``quit`` command or ``stop``. ``commands`` receives control text from the keyboard
-    too; ``on_status(player, state)`` is called with every status published."""
+    too; ``on_status(player, state)`` is called with every status published.
+    ``wait_subscribers_s``: how long to wait for a subscriber, at the start and whenever
+    none is left, before going on without."""
     commands = commands if commands is not None else queue.Queue()
     keep, start_ns, end_ns = window(log, opts)
     t0_ns = log.start_ns
@@ -110,6 +221,8 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
     nodes: dict[str, _Node] = {}
     pubs: dict[str, object] = {}
     express = not opts.max_speed
+    reach = _Reach(session, clock)
+    out = ReplaySummary(0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, "end of log")
 
     def node(rid: str) -> _Node:
         n = nodes.get(rid)
@@ -121,10 +234,14 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
         p = pubs.get(topic)
         if p is None:
             p = pubs[topic] = bus.data_publisher(session, topic, schema, express=express)
+            reach.watch(topic, p)
         return p
 
     rpm = 0.0
     lags: list[float] = []
+    alone_since: list[float | None] = [None]      # since when no subscriber matched
+    told = [False]                                # ... and that the replay goes on without
+    quit_ = [False]
 
     def status(state: str, message: str = "") -> None:
         for n in nodes.values():
@@ -138,10 +255,101 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
         if on_status is not None:
             on_status(player, state)
 
+    def blocked() -> str:
+        """Why the replay must wait now, '' when it may go on."""
+        reach.poll(log_line)
+        if reach.uplink.cut_off:
+            return "cut off from the router"
+        if reach.matched:
+            alone_since[0] = None
+            return ""
+        now = clock()
+        if alone_since[0] is None:
+            alone_since[0], told[0] = now, False
+        if now - alone_since[0] < wait_subscribers_s:
+            return "no subscriber"
+        if not told[0]:
+            told[0] = True
+            log_line(f"replay: no subscriber for {wait_subscribers_s:g} s; going on (what reaches nobody is counted)")
+        return ""
+
+    def hold(why: str) -> None:
+        """Wait while the replay reaches nobody (commands still apply), then catch up."""
+        t0, playing = clock(), not player.paused
+        player.pause()
+        log_line(f"replay: {why} at t = {player.position_s:.2f} s; waiting")
+        status("waiting", why)
+        t_st = clock()
+        while (why := blocked()) and not (stop.is_set() or quit_[0]):
+            try:
+                cmd = commands.get(timeout=0.05)
+            except queue.Empty:
+                cmd = None
+            quit_[0] |= cmd is not None and _command(player, cmd, log_line)
+            if clock() - t_st >= status_period_s:
+                t_st = clock()
+                status("waiting", why)
+        out.waits.append(clock() - t0)
+        if stop.is_set() or quit_[0]:
+            return
+        again = catch_up()
+        if playing:
+            player.resume()
+        log_line(f"replay: going on after {out.waits[-1]:.1f} s of waiting{again}")
+
+    def catch_up() -> str:
+        """Ask the recorders of the start what they have of ours; send again what they lack."""
+        if not reach.recorders:
+            return ""
+        answers: dict[str, dict] = {}
+        t_end = clock() + bus.REJOIN_S            # time for them to reconnect too
+        while not answers.keys() >= reach.recorders.keys() and clock() < t_end and not stop.is_set():
+            answers.update(received(session))
+            time.sleep(0.0 if answers.keys() >= reach.recorders.keys() else 0.1)
+        starts, lost = [], 0
+        for r, got in reach.got(answers).items():
+            start, gone = reach.sent.lacking(got, answers[r]["keys"])
+            starts.append(start)
+            lost += gone
+        silent = len(reach.recorders) - len(starts)
+        again = list(reach.sent.kept)[min(starts):] if starts else []
+        for m, _ in again:
+            publisher(m.topic, m.schema).put(m.data)
+        out.resent += len(again)
+        out.lost += lost
+        return (f"; sent again the {len(again)} messages the recorders lacked"
+                + (f", {lost} no longer kept are lost" if lost else "")
+                + (f"; {silent} recorder(s) did not answer" if silent else ""))
+
+    def confirm() -> None:
+        """At the end: wait until the recorders of the start have everything (a wait for
+        the link meanwhile catches up), or have not progressed for ``REJOIN_S``."""
+        if not reach.recorders:
+            return
+        best, t_progress = None, clock()
+        while not (stop.is_set() or quit_[0]):
+            if why := blocked():
+                hold(why)
+                best = None                       # what it had before the wait says nothing now
+                continue
+            answers = received(session)
+            got = reach.got(answers)
+            short = sum(reach.sent.short(g, answers[r]["keys"]) for r, g in got.items())
+            silent = len(reach.recorders) - len(got)
+            if short == silent == 0:
+                return
+            if best is None or (short, silent) < best:
+                best, t_progress = (short, silent), clock()
+            elif clock() - t_progress > bus.REJOIN_S:
+                out.unconfirmed = short
+                log_line(f"replay: after {bus.REJOIN_S:g} s the recorders still lack {short} messages"
+                         + (f" and {silent} did not answer" if silent else "") + "; giving up")
+                return
+            time.sleep(0.1)
+
     if meta.get("rig_id"):
         node(str(meta["rig_id"]))
     n_bytes = skipped = 0
-    reason = "end of log"
     t_start = clock()
     switch = sys.getswitchinterval()
     sys.setswitchinterval(min(switch, 0.0005))   # a due message waits less for the reader thread
@@ -157,6 +365,9 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
             node(rid)
             if wait_subscribers_s > 0:
                 bus.wait_for_subscribers(publisher(first.topic, first.schema), wait_subscribers_s)
+            if not reach.matched:
+                alone_since[0] = clock() - wait_subscribers_s      # waited already
+        reach.recorders = received(session)
         status("starting", f"{len(log.paths)} file(s), {log.duration_s:.3f} s")
         # the heap of imports (numpy, protobuf, zenoh) out of the collector's way: a full
         # collection walking it took 20-60 ms here, and one came due mid-replay
@@ -171,14 +382,16 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
         t_status = clock()
         while True:
             if stop.is_set():
-                reason = stop.reason or "stopped"
+                out.reason = stop.reason or "stopped"
                 break
-            quit_ = False
             while not commands.empty():
-                quit_ |= _command(player, commands.get_nowait(), log_line)
-            if quit_:
-                reason = "quit"
+                quit_[0] |= _command(player, commands.get_nowait(), log_line)
+            if quit_[0]:
+                out.reason = "quit"
                 break
+            if why := blocked():
+                hold(why)
+                continue
             now = clock()
             st = "paused" if player.paused else "running"
             if st != state or now - t_status >= status_period_s:
@@ -186,6 +399,7 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
                 status(state)
             due = player.next_due()
             if due is None:
+                confirm()
                 break
             if due > now:
                 if due - now <= SPIN_S:
@@ -197,9 +411,7 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
                     cmd = commands.get(timeout=wait) if wait > 0 else None
                 except queue.Empty:
                     cmd = None
-                if cmd is not None and _command(player, cmd, log_line):
-                    reason = "quit"
-                    break
+                quit_[0] |= cmd is not None and _command(player, cmd, log_line)
                 continue
             m = player.pop()
             if m.encoding != "protobuf" or not m.schema:
@@ -209,26 +421,43 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
             if rid is not None and rid not in nodes:
                 node(rid)
             publisher(m.topic, m.schema).put(m.data)
+            reach.sent.add(m)
+            out.unheard += not reach.matched
             n_bytes += len(m.data)
             if not opts.max_speed:
                 lags.append(clock() - player.due(m))
             if m.schema == "rig.v1.Speed":
                 rpm = pb.Speed.FromString(m.data).rpm
+        if stop.is_set() and out.reason == "end of log":
+            out.reason = stop.reason or "stopped"
         wall_s = clock() - t_start
-        status("finished", reason)
+        status("finished", out.reason + waits_note(out))
         time.sleep(0.3 if opts.max_speed else 0.2)   # let the last samples leave before the token goes
     finally:
         sys.setswitchinterval(switch)
         player.close()
+        reach.close()
         for n in nodes.values():
             n.close()
         for p in pubs.values():
             p.undeclare()
     p50, p99 = (np.percentile(np.array(lags) * 1e3, [50, 99]) if lags else (0.0, 0.0))
-    return ReplaySummary(messages=player.released - skipped, bytes=n_bytes, skipped=skipped,
-                         passes=player.passes + (1 if player.finished and not stop.is_set() else 0),
-                         wall_s=wall_s, log_s=player.position_s - opts.start_s,
-                         lag_p50_ms=float(p50), lag_p99_ms=float(p99), reason=reason)
+    out.messages, out.bytes, out.skipped = player.released - skipped, n_bytes, skipped
+    out.passes = player.passes + (1 if player.finished and not stop.is_set() else 0)
+    out.wall_s, out.log_s = wall_s, player.position_s - opts.start_s
+    out.lag_p50_ms, out.lag_p99_ms = float(p50), float(p99)
+    return out
+
+
+def waits_note(s: ReplaySummary) -> str:
+    """What the waits and the catching up came to, for the last status and the summary."""
+    if not (s.waits or s.unheard or s.unconfirmed):
+        return ""
+    parts = [f"waited {sum(s.waits):.1f} s ({len(s.waits)}x)"] if s.waits else []
+    parts += [f"sent {s.resent} again"] if s.resent else []
+    parts += [f"{n} {what}" for n, what in ((s.lost, "lost (no longer kept)"), (s.unheard, "reached nobody"),
+                                            (s.unconfirmed, "not confirmed by the recorders")) if n]
+    return "; " + ", ".join(parts)
 
 
 def prefetch(make: Callable[[], Iterator], *, batch: int = 256, depth: int = 16) -> Iterator:

@@ -144,7 +144,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="start again at the end, until stopped")
     p.add_argument("--paused", action="store_true", help="start paused (step with s, or a 'step' on the control key)")
     p.add_argument("--wait-subscribers", type=float, default=2.0, metavar="S",
-                   help="wait up to S seconds for a subscriber before the first message (default 2)")
+                   help="wait up to S seconds for a subscriber, before the first message and whenever "
+                        "none is left (default 2); then go on, counting what reaches nobody")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
     p.set_defaults(handler=_replay)
 

@@ -344,6 +344,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
     import queue
 
     from replay.reader import LogFiles
+    from replay.replayer import waits_note
     from replay.replayer import replay as replay_loop
     from replay.replayer import window
 
@@ -374,7 +375,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
     loops = f", {s.passes} passes" if options.loop else ""
     print(f"replay: {s.messages} messages ({s.bytes / 1e6:.1f} MB) in {s.wall_s:.2f} s wall"
           f" ({s.bytes / 1e6 / max(s.wall_s, 1e-9):.0f} MB/s){loops}{timing}"
-          + (f"; {s.skipped} not protobuf, skipped" if s.skipped else "") + f" ({s.reason})")
+          + (f"; {s.skipped} not protobuf, skipped" if s.skipped else "") + waits_note(s) + f" ({s.reason})")
     return 0
 
 
@@ -392,7 +393,7 @@ def _replay_status_printer():
 
     def show(player, state: str) -> None:
         now = time.monotonic()
-        if not tty and now - last[0] < 5.0 and state in ("running", "paused"):
+        if not tty and now - last[0] < 5.0 and state in ("running", "paused", "waiting"):
             return
         last[0] = now
         rate = "max" if player.max_speed else f"×{player.rate:g}"

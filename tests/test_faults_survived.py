@@ -475,3 +475,113 @@ def test_a_publisher_on_a_frozen_router_never_holds_up_its_caller(tmp_path):
     assert all(s[2] for s in sends if s[0] > lost + 0.1)                 # taken again, into no link
     print(f"\nfrozen router: refused from {refused[0]:.2f} s ({len(refused)} batches), link lost at "
           f"{lost:.2f} s, longest send {took * 1e3:.0f} ms")
+
+
+# --------------------------------------------------------------- replay through a router restart
+
+@pytest.fixture(scope="module")
+def log3(tmp_path_factory) -> Path:
+    """3 s of the simulated rig: every topic, the rig's final 'finished' status, meta."""
+    p = tmp_path_factory.mktemp("log") / "run.mcap"
+    r = subprocess.run([sys.executable, "-m", "rig", "simulate", "--rpm", "3000", "--duration", "3.0",
+                        "--out", str(p), "--set", "sim.settle=0.2"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return p
+
+
+def _in_file_order(path: Path) -> list[tuple[str, bytes]]:
+    with open(path, "rb") as f:
+        return [(c.topic, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, freeze_recorder: bool = False):
+    """A recorder and ``rig replay --paused`` as clients of a router. Once the replay is
+    paused (it has asked the recorder what it has), it is resumed over the control key;
+    1 s later the router is SIGKILLed and restarted 1.5 s after (``restart``), or frozen
+    for ``STALL_S`` (``stall``). ``freeze_recorder``: the recorder is frozen (SIGSTOP) from
+    the resume until the router is back, so that what the replay sent is still in flight
+    when the router dies. Returns the recorded file's messages, the replay's stdout and
+    stderr, the recorder's stderr."""
+    port = int(_free_endpoint().rsplit(":", 1)[1])
+    router_cfg, client_cfg = tmp_path / "router.json5", tmp_path / "client.json5"
+    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
+    client_cfg.write_text((EXAMPLES / "client.json5").read_text().replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    out = tmp_path / "rec.mcap"
+    procs = [_router(router_cfg, port)]
+
+    def node(*args) -> tuple[subprocess.Popen, _Lines]:
+        p = subprocess.Popen([sys.executable, "-m", "rig", *args, "--zenoh-config", str(client_cfg)], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(p)
+        return p, _Lines(p.stderr)
+
+    s = bus.open_session(client_cfg)
+    paused = threading.Event()
+    sub = s.declare_subscriber("rig/virtual/status", lambda smp: (
+        (st := pb.RigStatus.FromString(smp.payload.to_bytes())).node == "replay" and st.state == "paused"
+        and paused.set()))
+    try:
+        recorder, rec_err = node("record", "--out", str(out))
+        assert rec_err.wait_for("record: rig/**", 30), rec_err.text()
+        rp, rp_err = node("replay", str(log), "--paused", *replay_args)
+        rp_stdout = _Lines(rp.stdout)
+        assert paused.wait(30), rp_err.text()
+        if freeze_recorder:
+            recorder.send_signal(signal.SIGSTOP)
+        bus.put(s, "rig/virtual/control/replay", "resume")
+        time.sleep(1.0)
+        if outage == "stall":
+            procs[0].send_signal(signal.SIGSTOP)
+            time.sleep(STALL_S)
+            procs[0].send_signal(signal.SIGCONT)
+        else:
+            procs[0].send_signal(signal.SIGKILL)
+            procs[0].wait()
+            time.sleep(1.5)
+            procs.append(_router(router_cfg, port))
+        recorder.send_signal(signal.SIGCONT)
+        rp.wait(timeout=60)
+        recorder.wait(timeout=30)
+    finally:
+        sub.undeclare()
+        s.close()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.kill()
+                p.wait()
+    err, rp_log, rp_out = rec_err.text(), rp_err.text(), rp_stdout.text()
+    assert rp.returncode == 0 and recorder.returncode == 0, rp_log + err
+    assert "finished: publishers finished" in err and "0 missing by sequence" in err, err
+    assert "replay: cut off from the router at t = " in rp_log and "replay: going on after" in rp_log, rp_log
+    print(f"\n{' '.join(replay_args) or '1x'}: {rp_out.strip()}\n"
+          + "\n".join(ln for ln in rp_log.splitlines() if "waiting" in ln or "going on" in ln))
+    return _in_file_order(out), rp_out, rp_log, err
+
+
+@pytest.mark.parametrize("outage", ["restart", "stall"])
+def test_a_replay_waits_out_a_router_outage_and_the_recording_is_the_log(log3, tmp_path, outage):
+    """1x: 1 s into the replay the router dies for 1.5 s, or freezes for 4.5 s (the log
+    ends meanwhile: the replay waits at its end for the recorder to have it all). The
+    replay waits for the router (and for its subscriber), asks the recorder what it has
+    and sends again what it lacks: the file holds every message of the log, byte for
+    byte, in order, none twice."""
+    got, rp_out, rp_log, _ = _replay_through_an_outage(tmp_path, log3, outage=outage)
+    with open(log3, "rb") as f:
+        orig = [(c.topic, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
+    assert got == orig
+    waited = float(re.search(r"waited ([\d.]+) s \(1x\)", rp_out)[1])
+    assert 1.0 < waited < 5.0, rp_out                                  # the outage, said at the end
+
+
+def test_a_max_replay_sends_again_what_a_router_restart_destroyed_in_flight(log3, tmp_path):
+    """--max with the recorder frozen: the whole log is in the sockets and the router when
+    the router dies, lost with it. Back, the replay learns from the recorder how much it
+    has and sends the rest again: the file is the log, byte for byte, in order."""
+    got, rp_out, rp_log, _ = _replay_through_an_outage(tmp_path, log3, "--max", "--wait-subscribers", "10",
+                                                       outage="restart", freeze_recorder=True)
+    with open(log3, "rb") as f:
+        orig = [(c.topic, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
+    assert got == orig
+    resent = int(re.search(r"sent (\d+) again", rp_out)[1])
+    assert 0 < resent <= len(orig), rp_out                             # something was lost in flight

@@ -4,6 +4,7 @@ over zenoh and the keyboard; a truncated log replays what it holds; bad input ex
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -85,6 +86,29 @@ def log(tmp_path_factory):
     r = _rig("simulate", "--rpm", "3000", "--duration", "2.0", "--out", str(p), "--set", "sim.settle=0.2")
     assert r.returncode == 0, r.stderr
     return p
+
+
+def test_what_a_recorder_lacks_is_sent_again_from_the_first_message_it_lacks():
+    """Sent: a recorder has a prefix of each topic (a link delivers in order); it is sent
+    again from the first message it lacks, and what is no longer kept is counted lost."""
+    from replay.mcapfile import LogMessage
+    from replay.replayer import Sent
+
+    def msg(topic, i):
+        return LogMessage(topic, "s", "protobuf", b"x" * 10, i, i, i)
+
+    order = [msg(t, i) for i in range(4) for t in ("a", "b", "c")]      # a0 b0 c0 a1 b1 c1 ...
+    sent = Sent(max_bytes=10 * 8)                                       # the last 8 kept
+    for m in order:
+        sent.add(m)
+    assert [m for m, _ in sent.kept] == order[4:] and sent.count == {"a": 4, "b": 4, "c": 4}
+    every = lambda t: True                                             # noqa: E731
+    # kept: b1 c1 a2 b2 c2 a3 b3 c3; it has all up to a2 (a0-a2, b0-b1, c0-c1): again from b2
+    assert sent.lacking({"a": 3, "b": 2, "c": 2}, every) == (3, 0)
+    assert sent.lacking({"a": 4, "b": 4, "c": 4}, every) == (8, 0)        # has it all: nothing again
+    assert sent.lacking({"a": 1, "b": 1, "c": 1}, every) == (0, 1)        # a1 is no longer kept
+    assert sent.lacking({"a": 2}, lambda t: t == "a") == (2, 0)           # it records only "a": from a2
+    assert sent.short({"a": 4, "b": 3}, every) == 1 + 4 and sent.short({"a": 4}, lambda t: t == "a") == 0
 
 
 def test_max_replay_recorded_is_the_log_byte_for_byte_in_order(log, tmp_path):
@@ -308,6 +332,47 @@ def test_keyboard_on_a_terminal(log, tmp_path):
     assert termios.tcgetattr(slave) == before
     os.close(master)
     os.close(slave)
+
+
+def test_with_nobody_listening_a_replay_waits_then_counts_what_reached_nobody(log):
+    r = _rig("replay", str(log), "--max", "--wait-subscribers", "0.5", "--set", f"bus.endpoint={_free_endpoint()}")
+    assert r.returncode == 0, r.stderr
+    assert "replay: no subscriber for 0.5 s; going on" in r.stderr
+    n = int(re.search(r"replay: (\d+) messages", r.stdout)[1])
+    assert n > 0 and f"{n} reached nobody" in r.stdout
+
+
+def test_a_replay_waits_for_its_subscribers_to_come_back(log):
+    """1x: its only subscriber leaves 0.5 s in and another comes 1 s later. The replay
+    waits meanwhile instead of publishing into nowhere: the newcomer gets the rest of the
+    log, in order, none missing; the replay says how long it waited."""
+    ep = _free_endpoint()
+    s = bus.open_session(endpoint=ep)
+    first = bus.Inbox(s, "rig/virtual/**")
+    rp = subprocess.Popen([sys.executable, "-m", "rig", "replay", str(log), "--wait-subscribers", "10",
+                           "--set", f"bus.endpoint={ep}"], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        assert first.get(30.0) is not None                           # it publishes
+        time.sleep(0.5)
+        first.close()
+        time.sleep(1.0)
+        second = bus.Inbox(s, "rig/virtual/**")
+        out, err = rp.communicate(timeout=60)
+        got = []
+        while (item := second.get(1.0)) is not None:
+            got.append(item)
+        second.close()
+    finally:
+        s.close()
+        if rp.poll() is None:
+            rp.kill()
+    assert rp.returncode == 0, err
+    ours = [d for k, _, d, _ in got if not (k.endswith("/status") and pb.RigStatus.FromString(d).node == "replay")]
+    orig, _ = _messages([log], log_time_order=True)
+    assert len(ours) > len(orig) // 2 and ours == [d for _, d, _ in orig[-len(ours):]]   # the rest, whole
+    assert "replay: no subscriber at t = " in err and "replay: going on after" in err, err
+    assert 0.8 < float(re.search(r"waited ([\d.]+) s \(1x\)", out)[1]) < 3.0, out
 
 
 def test_truncated_log_replays_what_it_holds(log, tmp_path):
