@@ -234,8 +234,9 @@ def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1 and " at /" not in r.stderr and "Traceback" not in r.stderr
 
 
-def test_sessions_and_the_example_configs_announce_our_lease():
-    """A frozen node is told after the lease its peer announces: ours everywhere."""
+def test_sessions_and_the_example_configs_announce_our_lease_and_keep_shared_memory_off():
+    """A frozen node is told after the lease its peer announces: ours everywhere. And a
+    config file leaves zenoh's shared memory on unless it says otherwise: ours say so."""
     import json
     from pathlib import Path
 
@@ -243,7 +244,9 @@ def test_sessions_and_the_example_configs_announce_our_lease():
     examples = sorted((Path(__file__).resolve().parents[1] / "examples" / "zenoh").glob("*.json5"))
     assert len(examples) >= 8
     for f in examples:
-        assert json.loads(zenoh.Config.from_file(str(f)).get_json("transport/link/tx/lease")) == bus.LEASE_MS, f
+        c = zenoh.Config.from_file(str(f))
+        assert json.loads(c.get_json("transport/link/tx/lease")) == bus.LEASE_MS, f
+        assert json.loads(c.get_json("transport/shared_memory/enabled")) is False, f
 
 
 class _StuckPublisher:
