@@ -40,6 +40,7 @@ from rig import wire_pb2 as pb
 from .mcapfile import LogMessage
 from .player import PlayOptions, Player, control
 from .reader import LogFiles
+from .recorder import RECEIVED_KEY
 
 
 SPIN_S = 0.001      # a message due within this is waited for by polling the clock
@@ -48,7 +49,7 @@ SPIN_S = 0.001      # a message due within this is waited for by polling the clo
 # sockets took ~20 MB under a frozen router here, zenoh's queues 2 x 64 kB per priority),
 # so that whatever a cut destroyed is still here.
 RESEND_BYTES = 64_000_000
-RECEIVED_KEYS = "rig/*/recorder/received"     # replay.recorder.RECEIVED_KEY, every rig id
+RECEIVED_KEYS = RECEIVED_KEY.format(rid="*")   # every recorder, whatever rig id it records
 LINK_POLL_S = 0.05   # the router count is a call into zenoh: at --max, once a message cost ~10 %
 
 
