@@ -294,6 +294,34 @@ def _shut(s: socket.socket) -> None:
 STALL_S = 4.5          # a frozen router: past the 3 s lease (rig.bus.LEASE_MS, examples/zenoh)
 
 
+def _client_cfg(path: Path, port: int) -> Path:
+    """examples/zenoh/client.json5 connecting to ``port`` on loopback, written at ``path``."""
+    path.write_text((EXAMPLES / "client.json5").read_text().replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    return path
+
+
+def _local_router(tmp_path: Path) -> tuple[int, Path, Path]:
+    """examples/zenoh's router and client configs on a free loopback port: (port, router, client)."""
+    port = int(_free_endpoint().rsplit(":", 1)[1])
+    router_cfg = tmp_path / "router.json5"
+    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
+    return port, router_cfg, _client_cfg(tmp_path / "client.json5", port)
+
+
+def _router_outage(procs: list[subprocess.Popen], outage: str, router_cfg: Path, port: int) -> None:
+    """``procs[0]``, the router: frozen for ``STALL_S`` and resumed (``stall``), or SIGKILLed
+    and restarted on its port 1.5 s later (``restart``: appended to ``procs``)."""
+    if outage == "stall":
+        procs[0].send_signal(signal.SIGSTOP)
+        time.sleep(STALL_S)
+        procs[0].send_signal(signal.SIGCONT)
+    else:
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait()
+        time.sleep(1.5)
+        procs.append(_router(router_cfg, port))
+
+
 def _through_an_outage(tmp_path, *, outage: str):
     """Rig, recorder and live diagnostics as clients of a router (examples/zenoh, ports
     made local). Once the rig publishes: ``restart``, the router SIGKILLed for 1.5 s and
@@ -302,16 +330,11 @@ def _through_an_outage(tmp_path, *, outage: str):
     ``STALL_S`` and resumed: the links stay open, carry nothing, and end with their lease.
     No node is restarted; the rig is stopped (SIGTERM) 3 s after the recorder saw data
     again. Returns the logs and file."""
-    port = int(_free_endpoint().rsplit(":", 1)[1])
-    router_cfg = tmp_path / "router.json5"
-    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
-    client = (EXAMPLES / "client.json5").read_text()
-    client_cfg, rig_cfg = tmp_path / "client.json5", tmp_path / "rig_client.json5"
-    client_cfg.write_text(client.replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    port, router_cfg, client_cfg = _local_router(tmp_path)
     out = tmp_path / "r.mcap"
     procs = [_router(router_cfg, port)]
     proxy = _Proxy(port) if outage == "link" else None
-    rig_cfg.write_text(client.replace("tcp/hostA:7447", f"tcp/127.0.0.1:{proxy.port if proxy else port}"))
+    rig_cfg = _client_cfg(tmp_path / "rig_client.json5", proxy.port if proxy else port)
 
     def node(*args, cfg=client_cfg) -> tuple[subprocess.Popen, _Lines]:
         p = subprocess.Popen([sys.executable, "-m", "rig", *args, "--zenoh-config", str(cfg)], cwd=ROOT,
@@ -334,15 +357,8 @@ def _through_an_outage(tmp_path, *, outage: str):
             proxy.cut()
             time.sleep(1.5)
             proxy.restore()
-        elif outage == "stall":
-            procs[0].send_signal(signal.SIGSTOP)
-            time.sleep(STALL_S)
-            procs[0].send_signal(signal.SIGCONT)
         else:
-            procs[0].send_signal(signal.SIGKILL)
-            procs[0].wait()
-            time.sleep(1.5)
-            procs.append(_router(router_cfg, port))
+            _router_outage(procs, outage, router_cfg, port)
         assert rec_err.wait_for("record: gap on rig/virtual/sensor/", 20), rec_err.text() + rig_err.text()
         size_at_gap = out.stat().st_size
         time.sleep(3.0)                                        # the recording goes on
@@ -440,10 +456,7 @@ def test_a_publisher_on_a_frozen_router_never_holds_up_its_caller(tmp_path):
     ``bus.Sender`` the caller never waits longer than its ``wait_s``; batches that find the
     put stuck for ``hold_s`` are refused (counted by the caller), and once the link is
     closed the put returns and sends are taken again, the router still frozen."""
-    port = int(_free_endpoint().rsplit(":", 1)[1])
-    router_cfg, client_cfg = tmp_path / "router.json5", tmp_path / "client.json5"
-    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
-    client_cfg.write_text((EXAMPLES / "client.json5").read_text().replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    port, router_cfg, client_cfg = _local_router(tmp_path)
     router = _router(router_cfg, port)
     a, b = bus.open_session(client_cfg), bus.open_session(client_cfg)
     sender = bus.Sender(wait_s=0.02, hold_s=0.5)
@@ -502,10 +515,7 @@ def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, fr
     the resume until the router is back, so that what the replay sent is still in flight
     when the router dies. Returns the recorded file's messages, the replay's stdout and
     stderr, the recorder's stderr."""
-    port = int(_free_endpoint().rsplit(":", 1)[1])
-    router_cfg, client_cfg = tmp_path / "router.json5", tmp_path / "client.json5"
-    router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
-    client_cfg.write_text((EXAMPLES / "client.json5").read_text().replace("tcp/hostA:7447", f"tcp/127.0.0.1:{port}"))
+    port, router_cfg, client_cfg = _local_router(tmp_path)
     out = tmp_path / "rec.mcap"
     procs = [_router(router_cfg, port)]
 
@@ -530,15 +540,7 @@ def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, fr
             recorder.send_signal(signal.SIGSTOP)
         bus.put(s, "rig/virtual/control/replay", "resume")
         time.sleep(1.0)
-        if outage == "stall":
-            procs[0].send_signal(signal.SIGSTOP)
-            time.sleep(STALL_S)
-            procs[0].send_signal(signal.SIGCONT)
-        else:
-            procs[0].send_signal(signal.SIGKILL)
-            procs[0].wait()
-            time.sleep(1.5)
-            procs.append(_router(router_cfg, port))
+        _router_outage(procs, outage, router_cfg, port)
         recorder.send_signal(signal.SIGCONT)
         rp.wait(timeout=60)
         recorder.wait(timeout=30)
