@@ -30,6 +30,7 @@ from sim.simulate import Profile, Simulator
 
 from . import wire
 from . import wire_pb2 as pb
+from .config import ConfigError
 
 
 @dataclass
@@ -75,7 +76,10 @@ class RigSource:
         # probes are gapped with the rotor at rest (installation practice): they read the
         # displacement from the static equilibrium under gravity, not from the bearing axis
         rest_m = dict(zip(self.sim.labels, self.sim.O @ self.sim.q_static))
-        self.daq = Daq(cfg, self.fs_sim, rest_position_m=rest_m)
+        try:
+            self.daq = Daq(cfg, self.fs_sim, rest_position_m=rest_m)
+        except ValueError as e:               # a sensor/DAQ combination the config cannot run
+            raise ConfigError(str(e)) from None
         self.block_steps = max(1, int(round(block_s * self.fs_sim)))
         self.block_s = self.block_steps / self.fs_sim
         self.settle_s = float(cfg["sim"]["settle"]) if settle_s is None else settle_s

@@ -35,6 +35,11 @@ def _one_line(capsys) -> str:
     (["simulate", "--rpm", "100", "--duration", "1", "--out", "no/such/dir/r.npz"], "--out"),
     (["diagnose", "--live", "--nice", "-1"], "--nice"),
     (["view", "--nice", "20", "--duration", "1"], "--nice"),
+    # a DAQ rate the simulation rate cannot be decimated to (above it, or no integer ratio)
+    (["simulate", "--rpm", "3000", "--duration", "0.1", "--set", "daq.sample_rate=102400", "--out", "r.mcap"],
+     "daq.sample_rate"),
+    (["simulate", "--rpm", "3000", "--duration", "0.1", "--set", "daq.sample_rate=30000", "--out", "r.mcap"],
+     "daq.sample_rate"),
 ])
 def test_bad_input_exit_2(argv, needle, capsys):
     assert main(argv) == 2
