@@ -53,7 +53,7 @@ def centrifugal_gap(p: CRBParams, omega: float) -> float:
                             p.contact_stiffness * (p.roller_length / p.slices) ** (8.0 / 9.0), p.slices)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _centrifugal_gap(omega, cage_ratio, roller_mass, pitch_diameter, kslice, nslice):
     wc = cage_ratio * omega
     qc = 0.5 * roller_mass * pitch_diameter * wc * wc
@@ -63,7 +63,7 @@ def _centrifugal_gap(omega, cage_ratio, roller_mass, pitch_diameter, kslice, nsl
     return (qc / (nslice * kslice)) ** 0.9
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, out_f, out_J):
     """Restoring force/moment on the inner ring (out_f, 4) and ∂f/∂x (out_J, 4×4).
 
@@ -130,13 +130,13 @@ def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice,
     return g
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def crb_force_defect(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect, out_f,
                      out_J):
     """:func:`crb_force` with the outer-race defect ``defect`` = [φ_d (rad), half width
-    w/(2R_o) (rad), depth h_d (m), r_b (m), R_o (m)] of the module docstring. A copy, not a
-    branch inside crb_force: with fastmath, any change to that loop changes the healthy
-    rig's rounding (and its chaotic response), so the healthy kernel keeps its code."""
+    w/(2R_o) (rad), depth h_d (m), r_b (m), R_o (m)] of the module docstring. A copy of the
+    healthy loop with one extra term (now that the kernels are compiled without fastmath a
+    branch in one kernel would leave the healthy arithmetic bit for bit: they may merge)."""
     for i in range(4):
         out_f[i] = 0.0
         for k in range(4):
@@ -202,7 +202,7 @@ def crb_force_defect(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, 
     return g
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect, out_f, out_J):
     """:func:`crb_force`, or :func:`crb_force_defect` when the defect's depth is > 0."""
     if defect[2] > 0.0:

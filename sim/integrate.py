@@ -95,7 +95,7 @@ def _factor(h, M, K, D, P, Fg, By, Bz):
     return (S, SP, W, SMD, S @ Fg, By @ S.T, Bz @ S.T)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _solve4(A, b, out):
     """out = A⁻¹ b for a 4×4 A (Gaussian elimination, partial pivoting; A and b are
     overwritten): the bearing's Newton system, without LAPACK's call overhead."""
@@ -123,7 +123,7 @@ def _solve4(A, b, out):
         out[i] = acc / A[i, i]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
           Br, rub, defect, qn, vn, an, f, J, FR, fg):
@@ -145,11 +145,9 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     for i in range(n):
         FR[i] = a0 * q[i] + a2 * v[i] + a3 * a[i]      # FR: scratch for the stacked predictor
         FR[n + i] = a1 * q[i] + a4 * v[i] + a5 * a[i]
+    pred = np.dot(SMD, FR)          # BLAS: vectorised, and the same sums however inlined
     for i in range(n):
-        acc = 0.0
-        for k in range(2 * n):
-            acc += SMD[i, k] * FR[k]
-        qn[i] += acc
+        qn[i] += pred[i]
     in_rub = 0
     if rub[0] > 0.0:
         in_rub = _rub_load(h, q, v, a, w, S, Br, rub, qn, FR)
@@ -245,7 +243,7 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     return g, iters, th, in_rub
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _rub_load(h, q, v, a, w, S, Br, rub, qn, F):
     """Rotor–stator rub as a penalty contact with Coulomb friction, added to the step's
     linear solution qn as the response S Brᵀ f of its force. ``Br`` (2 × n) reads the radial
@@ -270,7 +268,7 @@ def _rub_load(h, q, v, a, w, S, Br, rub, qn, F):
     return 1
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _rub_force(q, v, a, h, w, Br, rub, F):
     """The rub's generalised force (into F, length n) at the state q + h v + h²/2 a,
     v + h a (h = 0: at q, v); returns 1 in contact, else 0 (F untouched)."""
@@ -302,7 +300,7 @@ def _rub_force(q, v, a, h, w, Br, rub, F):
     return 1
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _hermite(sm, h, y0, d0, y1, d1, out):
     """out = the cubic Hermite interpolant of (y, dy/dt) over a step of length h at the
     fraction sm."""
@@ -316,7 +314,7 @@ def _hermite(sm, h, y0, d0, y1, d1, out):
         out[i] = h00 * y0[i] + h10 * d0[i] + h01 * y1[i] + h11 * d1[i]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _eom_acc(t, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F, R, out):
     """The acceleration the equation of motion gives at (t, q, v) with the bearing force f:
     out = M⁻¹ (F(t) + Pᵀ f + f_rub(q, v) − D v − K q). F, R: scratch (length n)."""
@@ -364,7 +362,7 @@ def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
                 nroll, xk, h2, kslice, defect, f, J)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _law_at(qv, vv, damp, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
             centr, defect, f, J, rel, xd):
     """The bearing law at the reduced state (qv, vv) at time t: force into f (slice damping
@@ -389,7 +387,7 @@ FROZEN, EVENT, IMPLICIT = 0, 1, 2   # contact-state handling within a step
 MIN_SPLIT = 1e-2
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True)
 def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, Bz, U, ph, LD,
         nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb, method, omega_tol,
         t0, progress, ev_t, resume, Br, rub, defect):

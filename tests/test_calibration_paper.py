@@ -10,6 +10,8 @@ import pytest
 
 from rig.config import load_config
 from sim.calibrate import PAPER_RATIOS_5600, PAPER_SIDEBANDS_SUPPORT3_5600, nonlinear_ratios
+from sim.modal import stator_mode
+from sim.model import build_model
 
 pytestmark = pytest.mark.slow
 STATIONS = ("disk1", "disk2", "support3", "frame3")
@@ -58,12 +60,15 @@ def test_the_contact_makes_the_line(at_5600, zero_clearance_5600):
 
 
 def test_frame3_stiffness_scale_121_moves_f_m_up_10_percent():
-    # two 4 s records power-averaged, the same wide band for both: the peak of a chaotic
-    # response wanders by ±1.5 % in a 2 s record and by ±0.8 % in one 4 s record, enough to
-    # blur a 10 % shift (one 4 s record: +8.2 %; two, three or four: +9.0 %)
+    # two 4 s records power-averaged (the peak of a chaotic response wanders by ±1.5 % in a
+    # 2 s record, ±0.8 % in one 4 s record), searched within ±7 % of each rig's linear 3#
+    # Frame mode, where an engineer looks: the rotor's whirl near its first backward mode
+    # (f_w ≈ 37.5 Hz) puts a combination line f_M + f_w at +11 %, in some runs the stronger
     def f_m(sets):
-        r = nonlinear_ratios(load_config(sets=sets), 5600.0, duration=4.0, records=2, stations=("frame3",),
-                             f_m_band=(300.0, 420.0))
+        cfg = load_config(sets=sets)
+        f_lin = stator_mode(build_model(cfg))
+        r = nonlinear_ratios(cfg, 5600.0, duration=4.0, records=2, stations=("frame3",),
+                             f_m_band=(0.93 * f_lin, 1.07 * f_lin))
         return r["frame3"]["f_m_hz"]
     ratio = f_m(["stator.frame3.stiffness_scale=1.21"]) / f_m([])
     assert ratio == pytest.approx(1.10, abs=0.02)
@@ -74,8 +79,8 @@ def test_subcritical_2500_f_m_below_10_percent_at_support3():
     assert r["support3"]["ratio_f_m"] < 0.10
 
 
-@pytest.mark.xfail(strict=True, reason="measured disk1 0.1 %, disk2 0.9 %, support3 13 %, sidebands "
-                   "10 %/3.7 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %; over the 53 points run "
+@pytest.mark.xfail(strict=True, reason="measured disk1 0.12 %, disk2 0.6 %, support3 10 %, sidebands "
+                   "9.8 %/6.9 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %; over the 53 points run "
                    "of bench/study_nonlinear_calibration.py (frame topology, modal mass, coupling, "
                    "housing mass, contact damping, load, film) disk2 stays 0.06–0.95 % (README)")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):

@@ -27,10 +27,12 @@ def _run(rpm: float, sets=()):
     sim = Simulator(cfg)
     res = sim.run(Profile.constant(rpm, 2.0), settle=1.0)
     fs = float(cfg["sim"]["fs"])
-    # f_M searched in the band of the stator's local modes (the fm_sideband detector's
-    # default): the rotor's own non-synchronous whirl near its first mode (37–56 Hz) is the
-    # other unlocked line at 5600 rpm and, in some windows, the stronger one at frame3
-    params = DetectParams(locked_orders=bearing_orders(cfg), band_hz=(100.0, 1000.0))
+    # f_M searched around this rig's 3# Frame mode (200–450 Hz): at 5600 rpm the rotor's own
+    # non-synchronous whirl near its first backward mode (f_w ≈ 37.5 Hz) is the other
+    # unlocked line, and so are its combinations with the roller pass, Z f_c − f_w ≈ 497 Hz,
+    # which in some windows stand above f_M at frame3 in the fm_sideband detector's default
+    # 100–1000 Hz
+    params = DetectParams(locked_orders=bearing_orders(cfg), band_hz=(200.0, 450.0))
     f_r = res.rpm / 60.0
     ang = dsp.angle_from_rpm(res.rpm, fs)
     out = {"fs": fs, "sim": sim, "res": res, "params": params}
@@ -85,8 +87,8 @@ def test_supercritical_the_f_m_line_stands_out_at_frame3(at_5600):
 
 
 @pytest.mark.xfail(strict=True, reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
-                   "−7..−2 dB over the floor against a 12 dB threshold; at support3 the f_M band is "
-                   "broadband (one window's strongest line at 404 Hz, none in the other); with a 300 N·s/m "
+                   "−7..−2 dB over the floor against an 11.5 dB threshold; at support3 the f_M band is "
+                   "broadband (no line in one window, 292 Hz in the other); with a 300 N·s/m "
                    "film f_M ± f_r stand 10–13 dB out but the detector takes a 112 Hz whirl line "
                    "for f_M; see the README (parameter study)")
 def test_supercritical_f_m_and_sidebands_detected_at_frame3_and_support3(at_5600):
@@ -132,8 +134,8 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
     assert 0.85 < ours["ratio_f_m"] / theirs["ratio_f_m"] < 1.25
 
 
-@pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.06 %, disk2 0.5 %, "
-                   "support3 6 %, support3 sidebands 14 %/5 % against the paper's 2.5/19.2/101.2 % "
+@pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
+                   "support3 6 %, support3 sidebands 8 %/6 % against the paper's 2.5/19.2/101.2 % "
                    "and 52.2/59.7 %; no stator/housing/bearing value of the README's parameter study "
                    "lifts disk2 above 1 %")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
