@@ -64,12 +64,14 @@ def _centrifugal_gap(omega, cage_ratio, roller_mass, pitch_diameter, kslice, nsl
 
 
 @njit(cache=True)
-def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, out_f, out_J):
+def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect, out_f, out_J):
     """Restoring force/moment on the inner ring (out_f, 4) and ∂f/∂x (out_J, 4×4).
 
     ``damp`` (s) gives each loaded slice the viscous force damp·(∂q/∂s)·ṡ, the stiffness-
     proportional (Rayleigh β) part of eq. 30 applied to the bearing's own tangent stiffness;
     a slice never pulls (q ≥ 0). ``dxdot_dx`` is ∂ẋ/∂x of the integrator (Newmark a₁).
+    ``defect`` = [φ_d (rad), half width w/(2R_o) (rad), depth h_d (m), r_b (m), R_o (m)]:
+    the outer-race dip of the module docstring (depth 0: none; see :func:`defect_array`).
     Returns the event function g = max_jk s_jk (m): > 0 in contact, < 0 in the clearance.
     """
     for i in range(4):
@@ -92,6 +94,15 @@ def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice,
         if j > 0:
             c, s = c * cz - s * sz, s * cz + c * sz
         d = x[0] * c + x[1] * s - c_eff
+        if defect[2] > 0.0:
+            # the outer race's dip under the roller (module docstring)
+            phi = cage_angle + two_pi * j / nroll
+            du = ((phi - defect[0] + np.pi) % two_pi - np.pi)
+            if abs(du) < defect[1]:
+                e = (defect[1] - abs(du)) * defect[4]        # w/2 − |u| (m)
+                rb = defect[3]
+                drop = rb - np.sqrt(max(rb * rb - e * e, 0.0))
+                d -= min(defect[2], drop)
         psi = x[3] * c - x[2] * s
         bound = d + half_len * abs(psi)
         if bound <= 0.0:
@@ -128,90 +139,16 @@ def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice,
                 for b in range(4):
                     out_J[a, b] -= dq * gv[a] * gv[b]
     return g
-
-
-@njit(cache=True)
-def crb_force_defect(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect, out_f,
-                     out_J):
-    """:func:`crb_force` with the outer-race defect ``defect`` = [φ_d (rad), half width
-    w/(2R_o) (rad), depth h_d (m), r_b (m), R_o (m)] of the module docstring. A copy of the
-    healthy loop with one extra term (now that the kernels are compiled without fastmath a
-    branch in one kernel would leave the healthy arithmetic bit for bit: they may merge)."""
-    for i in range(4):
-        out_f[i] = 0.0
-        for k in range(4):
-            out_J[i, k] = 0.0
-    half_len = 0.0
-    for k in range(xk.shape[0]):
-        if abs(xk[k]) > half_len:
-            half_len = abs(xk[k])
-    g = -1.0e9
-    two_pi = 2.0 * np.pi
-    # roller azimuths φ_j = cage + 2πj/Z by the angle-addition recurrence: 4 trigonometric
-    # calls instead of 2Z (rounding grows by ~Z ulp, 1e-15)
-    c = np.cos(cage_angle)
-    s = np.sin(cage_angle)
-    cz = np.cos(two_pi / nroll)
-    sz = np.sin(two_pi / nroll)
-    for j in range(nroll):
-        if j > 0:
-            c, s = c * cz - s * sz, s * cz + c * sz
-        d = x[0] * c + x[1] * s - c_eff
-        phi = cage_angle + two_pi * j / nroll
-        du = ((phi - defect[0] + np.pi) % two_pi - np.pi)
-        if abs(du) < defect[1]:
-            e = (defect[1] - abs(du)) * defect[4]        # w/2 − |u| (m)
-            rb = defect[3]
-            drop = rb - np.sqrt(max(rb * rb - e * e, 0.0))
-            d -= min(defect[2], drop)
-        psi = x[3] * c - x[2] * s
-        bound = d + half_len * abs(psi)
-        if bound <= 0.0:
-            if bound > g:
-                g = bound
-            continue
-        for k in range(xk.shape[0]):
-            sk = d + xk[k] * psi - h2[k]
-            if sk > g:
-                g = sk
-            if sk <= 0.0:
-                continue
-            half = 0.5 * sk
-            p19 = half ** (1.0 / 9.0)
-            q = kslice * half * p19               # K (s/2)^(10/9) Δl^(8/9)
-            dq = kslice * (10.0 / 9.0) * p19 * 0.5   # dq/ds
-            g0 = c
-            g1 = s
-            g2 = -xk[k] * s
-            g3 = xk[k] * c
-            if damp > 0.0:
-                sdot = g0 * xdot[0] + g1 * xdot[1] + g2 * xdot[2] + g3 * xdot[3]
-                qd = damp * dq * sdot
-                if q + qd <= 0.0:
-                    continue
-                q += qd
-                dq = dq * (1.0 + damp * dxdot_dx)
-            out_f[0] -= q * g0
-            out_f[1] -= q * g1
-            out_f[2] -= q * g2
-            out_f[3] -= q * g3
-            gv = (g0, g1, g2, g3)
-            for a in range(4):
-                for b in range(4):
-                    out_J[a, b] -= dq * gv[a] * gv[b]
-    return g
-
-
-@njit(cache=True)
-def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect, out_f, out_J):
-    """:func:`crb_force`, or :func:`crb_force_defect` when the defect's depth is > 0."""
-    if defect[2] > 0.0:
-        return crb_force_defect(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect,
-                                out_f, out_J)
-    return crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, out_f, out_J)
 
 
 NO_DEFECT = np.zeros(5)
+
+
+@njit(cache=True)
+def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, out_f, out_J):
+    """:func:`crb_force_at` of the healthy bearing (no defect)."""
+    return crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, NO_DEFECT, out_f,
+                        out_J)
 
 
 def defect_array(p: CRBParams, angle_rad: float, width_m: float, depth_m: float,
