@@ -214,8 +214,9 @@ class TimedSource(FakeSource):
     """``n`` blocks of ``block_s``; making block k takes ``slow[k]`` seconds (wall clock),
     and making block ``fail_at`` raises."""
 
-    def __init__(self, n, block_s, slow=None, fail_at=None):
+    def __init__(self, n, block_s, slow=None, fail_at=None, stop_at=None):
         self.n, self.block_s, self.slow, self.fail_at = n, block_s, slow or {}, fail_at
+        self.stop_at = stop_at                # (k, StopFlag): making block k sets the flag
 
     def blocks(self):
         from rig import wire
@@ -224,6 +225,8 @@ class TimedSource(FakeSource):
             time.sleep(self.slow.get(k, 0.0))
             if k == self.fail_at:
                 raise RuntimeError(f"block {k} failed")
+            if self.stop_at and k == self.stop_at[0]:
+                self.stop_at[1].set("SIGINT")
             end_ns = self.start_ns + round(k * self.block_s * 1e9)
             yield Block([wire.Outgoing("rig/t/sensor/x", "rig.v1.SampleBlock", str(end_ns).encode(),
                                        end_ns - round(self.block_s * 1e9), k)], k * self.block_s, 1000.0, 0.0)
@@ -257,10 +260,11 @@ def test_a_stop_or_a_failed_block_ends_the_live_loop_and_its_thread():
 
     from rig import bus
 
+    # the stop comes when block 20 is made (not from a timer: a loaded machine may take
+    # longer than any timer to start the loop); blocks up to 5 ahead are then dropped
     stop = bus.StopFlag()
-    threading.Timer(0.3, stop.set, args=("SIGINT",)).start()
-    summary, lags = _run_timed(TimedSource(1000, 0.02), ahead_blocks=5, stop=stop)
-    assert summary.reason == "SIGINT" and 5 <= summary.blocks < 50
+    summary, lags = _run_timed(TimedSource(1000, 0.02, stop_at=(20, stop)), ahead_blocks=5, stop=stop)
+    assert summary.reason == "SIGINT" and 14 <= summary.blocks < 20
     with pytest.raises(RuntimeError, match="block 4 failed"):
         _run_timed(TimedSource(10, 0.02, fail_at=4), ahead_blocks=5)
     time.sleep(0.2)
