@@ -347,16 +347,10 @@ def _c_eff(w, clearance, cage_ratio, centr):
 def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio, clearance, centr,
                nroll, xk, h2, kslice, defect, f, J, xs, zero4):
     """The event function at the fraction sm of a trial step, on the cubic Hermite
-    interpolant of the bearing coordinates (xs, zero4: scratch)."""
-    s2 = sm * sm
-    s3 = s2 * sm
-    h00 = 2 * s3 - 3 * s2 + 1
-    h10 = s3 - 2 * s2 + sm
-    h01 = -2 * s3 + 3 * s2
-    h11 = s3 - s2
+    interpolant of the bearing coordinates (xs: scratch; zero4: zeros, the velocity)."""
+    _hermite(sm, h, x0, xd0, x1, xd1, xs)
     for i in range(4):
-        xs[i] = h00 * x0[i] + h10 * h * xd0[i] + h01 * x1[i] + h11 * h * xd1[i] - xoff[i]
-        zero4[i] = 0.0
+        xs[i] -= xoff[i]
     ws, _, ths = _speed(t + sm * h, tk, wk, thk)
     return _crb(xs, zero4, 0.0, 0.0, cage0 + cage_ratio * ths, _c_eff(ws, clearance, cage_ratio, centr),
                 nroll, xk, h2, kslice, defect, f, J)
@@ -431,7 +425,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     v2 = np.zeros(n)
     acc2 = np.zeros(n)
     xs4 = np.zeros(4)
-    zero4 = np.zeros(4)
+    zero4 = np.zeros(4)     # never written: the zero velocity and force of the event function
     rel4 = np.zeros(4)
     xd4 = np.zeros(4)
     fprev = np.zeros(4)     # the last step's bearing force: Newton's starting guess
