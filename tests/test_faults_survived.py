@@ -247,6 +247,7 @@ class _Proxy:
     def __init__(self, target_port: int):
         self.port, self.target = int(_free_endpoint().rsplit(":", 1)[1]), target_port
         self._socks: list[socket.socket] = []
+        self.links, self.bytes_up = 0, 0          # links carried; bytes from the node to the router
         self._lock = threading.Lock()
         self.restore()
 
@@ -270,14 +271,16 @@ class _Proxy:
                 return
             with self._lock:
                 self._socks += [a, b]
-            for x, y in ((a, b), (b, a)):
-                threading.Thread(target=self._pipe, args=(x, y), daemon=True).start()
+                self.links += 1
+            for x, y, up in ((a, b, True), (b, a, False)):
+                threading.Thread(target=self._pipe, args=(x, y, up), daemon=True).start()
 
-    @staticmethod
-    def _pipe(x: socket.socket, y: socket.socket) -> None:
+    def _pipe(self, x: socket.socket, y: socket.socket, up: bool) -> None:
         try:
             while data := x.recv(65536):
                 y.sendall(data)
+                if up:
+                    self.bytes_up += len(data)
         except OSError:
             pass
         _shut(x)
@@ -349,17 +352,22 @@ def _through_an_outage(tmp_path, *, outage: str):
         assert diag_err.wait_for("diagnose: live on", 30), diag_err.text()
         rig, rig_err = node("run", "--rpm", "3000", "--duration", "60", "--set", "sim.settle=0.2", cfg=rig_cfg)
         rig_stdout = _Lines(rig.stdout)
-        t_end = time.monotonic() + 60
+        t_start = time.monotonic()
+        t_end = t_start + 60
         while time.monotonic() < t_end and (not out.exists() or out.stat().st_size < 200_000):
             time.sleep(0.1)
         assert out.exists() and out.stat().st_size >= 200_000, rec_err.text()
+        waited = f"the file reached 200 kB {time.monotonic() - t_start:.1f} s after the rig started"
         if proxy:
+            assert proxy.bytes_up >= 200_000, f"{waited}, the rig sent {proxy.bytes_up} B through the proxy"
+            before = f"{waited}; {proxy.links} link(s), {proxy.bytes_up} B through the proxy before the cut"
             proxy.cut()
             time.sleep(1.5)
             proxy.restore()
         else:
+            before = waited
             _router_outage(procs, outage, router_cfg, port)
-        assert rec_err.wait_for("record: gap on rig/virtual/sensor/", 20), rec_err.text() + rig_err.text()
+        assert rec_err.wait_for("record: gap on rig/virtual/sensor/", 20), f"{before}\n{rec_err.text()}{rig_err.text()}"
         size_at_gap = out.stat().st_size
         time.sleep(3.0)                                        # the recording goes on
         diag_alive = diag.poll() is None
