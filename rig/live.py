@@ -189,6 +189,64 @@ class LiveSummary:
     dropped_blocks: int = 0               # not published: the link took nothing for HOLD_S
 
 
+@dataclass
+class LinkLedger:
+    """What a paced publisher knows of the blocks its link may have lost: those published
+    while cut off from the router (lost), those handed in the lease before a cut (perhaps
+    lost: a stalled link's sockets held them when it closed) and those the sender refused
+    (dropped: the link took nothing for ``hold_s``). Pure: fed the router count and each
+    block's outcome with a clock (s); each call returns the line to log, or ''."""
+    lease_s: float
+    hold_s: float
+    uplink: bus.Uplink = field(default_factory=bus.Uplink)
+    cut_blocks: int = 0
+    at_risk: int = 0
+    dropped: int = 0
+    notes: dict[str, str] = field(default_factory=dict)      # for the statuses, once something was lost
+    handed: collections.deque = field(default_factory=collections.deque)   # when the recent blocks went
+    dropping: bool = False
+
+    @property
+    def note(self) -> str:
+        return "; ".join(self.notes.values())
+
+    def link(self, n_routers: int, now: float, t_s: float, *, keep_s: float) -> str:
+        """Before the block of simulated time ``t_s``: the router count. A block handed more
+        than ``keep_s`` ago has left (or was refused)."""
+        while self.handed and self.handed[0] < now - keep_s:
+            self.handed.popleft()
+        change = self.uplink.update(n_routers, now)
+        if change == "lost":
+            self.at_risk += len(self.handed)
+            line = (f"rig: cut off from the router at t = {t_s:.2f} s; blocks are lost until zenoh reconnects,"
+                    f" and up to {len(self.handed)} published in the {self.lease_s:g} s before (a stalled link's lease)")
+            self.handed.clear()
+            return line
+        if change == "back":
+            self.notes["cut"] = f"{self.cut_blocks} blocks published while cut off from the router, up to {self.at_risk} before"
+            return f"rig: back on the router after {self.uplink.outages[-1]:.1f} s; {self.notes['cut']}"
+        return ""
+
+    def published(self, ok: bool, now: float, t_s: float) -> str:
+        """The block of ``t_s`` handed to the sender (``ok``) or refused by it."""
+        if not ok:
+            self.dropped += 1
+            self.notes["dropped"] = f"{self.dropped} blocks dropped: the link took nothing for {self.hold_s:g} s"
+            if not self.dropping:
+                self.dropping = True
+                return (f"rig: the link took nothing for {self.hold_s:g} s at t = {t_s:.2f} s; "
+                        "blocks are dropped (counted) until it does")
+            return ""
+        if self.uplink.cut_off:
+            self.cut_blocks += 1
+        else:
+            self.handed.append(now)
+        if self.dropping:
+            self.dropping = False
+            return f"rig: the link takes blocks again at t = {t_s:.2f} s; {self.notes['dropped']}"
+        return ""
+
+
 def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: bus.StopFlag,
              status_period_s: float = 0.5, wait_subscribers_s: float = 0.0, lease_s: float = bus.LEASE_MS / 1e3,
              progress: Callable[[float, float, float], None] | None = None,
@@ -235,11 +293,8 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     status_args = dict(speed_factor=speed_factor)
     publish(source.status(state="starting", wall_ns=time.time_ns(), sim_s=0.0, lag_s=0.0, overruns=0,
                           blocks=0, rpm=float(source.profile.rpm[0]), **status_args))
-    n_blocks = cut_blocks = at_risk = dropped = 0
-    handed: collections.deque[float] = collections.deque()   # when the blocks of the last lease went
-    uplink = bus.Uplink()
-    notes: dict[str, str] = {}                # for the statuses, once something was lost
-    note, dropping = "", False
+    n_blocks = 0
+    ledger = LinkLedger(lease_s=lease_s, hold_s=HOLD_S)
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
     ahead = Ahead(source.blocks(), ahead_blocks)    # after start_ns: the blocks' times derive from it
@@ -258,40 +313,18 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
                 reason = stop.reason or "stopped"
                 break
             now = pacer.clock()
-            while handed and handed[0] < now - sender.stuck_s() - lease_s - source.block_s:
-                handed.popleft()
-            change = uplink.update(bus.routers(session), now)
-            if change == "lost":
-                at_risk += len(handed)
-                log(f"rig: cut off from the router at t = {blk.t_end_s:.2f} s; blocks are lost until zenoh reconnects,"
-                    f" and up to {len(handed)} published in the {lease_s:g} s before (a stalled link's lease)")
-                handed.clear()
-            elif change == "back":
-                notes["cut"] = f"{cut_blocks} blocks published while cut off from the router, up to {at_risk} before"
-                log(f"rig: back on the router after {uplink.outages[-1]:.1f} s; {notes['cut']}")
-            ok = publish(*blk.messages)
-            if ok:
-                if not uplink.cut_off:
-                    handed.append(now)
-                if dropping:
-                    dropping = False
-                    log(f"rig: the link takes blocks again at t = {blk.t_end_s:.2f} s; {notes['dropped']}")
-            else:
-                if not dropping:
-                    dropping = True
-                    log(f"rig: the link took nothing for {HOLD_S:g} s at t = {blk.t_end_s:.2f} s; "
-                        "blocks are dropped (counted) until it does")
-                dropped += 1
-                notes["dropped"] = f"{dropped} blocks dropped: the link took nothing for {HOLD_S:g} s"
-            note = "; ".join(notes.values())
+            if line := ledger.link(bus.routers(session), now, blk.t_end_s,
+                                   keep_s=sender.stuck_s() + lease_s + source.block_s):
+                log(line)
+            if line := ledger.published(publish(*blk.messages), now, blk.t_end_s):
+                log(line)
             lag = pacer.published(blk.t_end_s, computed_late=computed_late)
             n_blocks += 1
-            cut_blocks += ok and uplink.cut_off
             sim_s, rpm = blk.t_end_s, blk.rpm
             if pacer.clock() - t_status >= status_period_s:
                 t_status = pacer.clock()
                 publish(source.status(state="running", wall_ns=time.time_ns(), sim_s=sim_s, lag_s=lag,
-                                      overruns=pacer.overruns, blocks=n_blocks, rpm=rpm, message=note,
+                                      overruns=pacer.overruns, blocks=n_blocks, rpm=rpm, message=ledger.note,
                                       **status_args))
                 if progress is not None:
                     progress(sim_s, rpm, lag)
@@ -311,5 +344,5 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         tok.undeclare()
         for p in pubs.values():
             p.undeclare()
-    return LiveSummary(n_blocks, sim_s, wall_s, pacer.overruns, p50, p99,
-                       sent[0], reason, cut_blocks, list(uplink.outages), pacer.overruns_behind, at_risk, dropped)
+    return LiveSummary(n_blocks, sim_s, wall_s, pacer.overruns, p50, p99, sent[0], reason, ledger.cut_blocks,
+                       list(ledger.uplink.outages), pacer.overruns_behind, ledger.at_risk, ledger.dropped)

@@ -269,3 +269,30 @@ def test_a_stop_or_a_failed_block_ends_the_live_loop_and_its_thread():
         _run_timed(TimedSource(10, 0.02, fail_at=4), ahead_blocks=5)
     time.sleep(0.2)
     assert not [t for t in threading.enumerate() if t.name == "rig-compute"]
+
+
+def test_the_link_ledger_counts_what_a_cut_and_a_stalled_link_may_have_lost():
+    """Blocks every 0.04 s; the router goes at 1.0 s and is back at 1.4 s. Blocks handed in
+    the ``keep_s`` before the cut are at risk, those published while cut off are lost; then
+    the sender refuses two blocks (dropped) and takes them again."""
+    from rig.live import LinkLedger
+
+    led = LinkLedger(lease_s=0.2, hold_s=2.0)
+    lines = []
+    t = 0.0
+    for i in range(60):
+        t = round(0.04 * (i + 1), 2)
+        routers = 0 if 1.0 <= t < 1.4 else 1
+        ok = not 2.0 <= t < 2.08                      # refused twice: 2.0, 2.04
+        lines += [x for x in (led.link(routers, t, t, keep_s=0.25), led.published(ok, t, t)) if x]
+    assert led.at_risk == 6                             # handed at 0.76 < t <= 0.96 (keep_s before 1.0)
+    assert led.cut_blocks == 10                         # 1.00, 1.04, ..., 1.36
+    assert led.dropped == 2 and led.uplink.outages == [pytest.approx(0.4)]
+    assert [x.split(";")[0] for x in lines] == [
+        "rig: cut off from the router at t = 1.00 s",
+        "rig: back on the router after 0.4 s",
+        "rig: the link took nothing for 2 s at t = 2.00 s",
+        "rig: the link takes blocks again at t = 2.08 s"]
+    assert "up to 6 published in the 0.2 s before" in lines[0]
+    assert led.note == ("10 blocks published while cut off from the router, up to 6 before; "
+                        "2 blocks dropped: the link took nothing for 2 s")
