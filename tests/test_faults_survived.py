@@ -372,9 +372,13 @@ def _through_an_outage(tmp_path, *, outage: str):
         time.sleep(3.0)                                        # the recording goes on
         diag_alive = diag.poll() is None
         rig.send_signal(signal.SIGTERM)
-        rig.wait(timeout=30)
-        recorder.wait(timeout=30)
-        diag.wait(timeout=30)
+        for name, p, lines in (("rig", rig, rig_err), ("recorder", recorder, rec_err), ("diagnose", diag, diag_err)):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f"{before}: the {name} did not end 30 s after the rig's SIGTERM\n"
+                                     f"recorder:\n{rec_err.text()}\nrig:\n{rig_err.text()}\n"
+                                     f"diagnose:\n{diag_err.text()}") from None
     finally:
         for p in procs:
             if p.poll() is None:
