@@ -13,6 +13,11 @@ targets (publish lag p99 < 50 ms, no drift over 10 minutes, overruns counted):
   minute; drift = slope of a straight line through it over time, in ms per 10 min;
 - the rig's own publish lag (Pacer: last put of a block returned − due), from its summary
   line, and the overruns of the last ``RigStatus`` in the file;
+- the machine's own floor over the same minutes (``replay.timing.Floor``, started when the
+  rig's first status line comes: a plain process sleeping to each 40 ms due time and
+  handing it to another through a pipe, no zenoh and none of our code): how late it had
+  each, p50/p99/max, beside the rig's publish lag, so a p99 is judged against what this
+  machine lets any process do then;
 - gaps by sequence per topic (and messages per topic against the blocks the rig made);
 - RSS (VmRSS of /proc/<pid>/status, sampled every 2 s) of the rig and of its recorder
   process (and of the monitors, with ``--with-diag``/``--with-viewer``) at the start (the
@@ -44,6 +49,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from replay.timing import Floor  # noqa: E402
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -249,6 +256,11 @@ def main(argv=None) -> int:
              threading.Thread(target=pump, args=(p.stderr, "err"), daemon=True)]
     for th in pumps:
         th.start()
+    floor = None
+    while p.poll() is None and t_running[0] is None:
+        time.sleep(0.02)
+    if t_running[0] is not None:            # the rig's blocks are due every 40 ms from now on
+        floor = Floor(np.arange(1, int(dur / 0.04)) * 0.04, lead_s=0.04)
     try:
         rc = p.wait(timeout=dur + 300)
     except subprocess.TimeoutExpired:
@@ -272,6 +284,7 @@ def main(argv=None) -> int:
     stop_other.set()
     for th in drains:
         th.join(5)
+    floor_ms = floor.result(timeout_s=120.0)[1] * 1e3 if floor is not None else np.array([])
     if rc != 0 or not out.exists():
         print(f"soak: rig run exited with {rc}; no result", file=sys.stderr)
         return 1
@@ -359,6 +372,9 @@ def main(argv=None) -> int:
         ["drift of all blocks (least squares), ms per 10 min", f"{drift:+.2f}", "≈ 0"],
         ["median 1st minute → last minute, ms", f"{pct(first_min, 50):.2f} → {pct(last_min, 50):.2f}", ""],
         ["rig publish lag p50 / p99 (its summary), ms", f"{pub50:.1f} / {pub99:.1f}", "p99 < 50"],
+        ["machine floor alongside, late p50 / p99 / max, ms",
+         f"{pct(floor_ms, 50):.2f} / {pct(floor_ms, 99):.1f} / {floor_ms.max() if len(floor_ms) else float('nan'):.1f}", ""],
+        ["rig publish lag p99 / floor p99", f"{pub99 / pct(floor_ms, 99):.2f}" if len(floor_ms) else "-", ""],
         ["max lag_s in RigStatus, ms", f"{max_status_lag:.1f}", ""],
         ["overruns (last RigStatus)", f"{last.overruns}" if last else "-", "counted"],
         ["blocks (last RigStatus), state", f"{n_blocks}, {last.state} ({last.message})" if last else "-", ""],
