@@ -89,6 +89,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="FILE.mcap", default=None, help="also record to this MCAP file")
     p.add_argument("--view", action="store_true", help="also start `rig view` (native where a display exists, else web)")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
+    p.add_argument("--realtime", action="store_true",
+                   help="pace and publish under SCHED_RR (Linux; CAP_SYS_NICE or ulimit -r >= 10), "
+                        "so blocks leave on time with every core busy (= --set run.realtime=true)")
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario TOML (profile, faults, noise, seed); --rpm/--ramp/--duration override its profile")
     p.set_defaults(handler=_run)
@@ -244,6 +247,12 @@ def _run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
     if not (math.isfinite(args.speed_factor) and 0.01 <= args.speed_factor <= 100):
         raise UsageError(f"--speed-factor must be in 0.01..100 (got {args.speed_factor})")
+    cfg["run"]["realtime"] = cfg["run"]["realtime"] or args.realtime
+    if cfg["run"]["realtime"]:        # refused before anything starts, not after the recorder has
+        from .live import realtime_scheduling
+
+        if why := realtime_scheduling(probe=True):
+            raise UsageError(f"{'--realtime' if args.realtime else 'run.realtime'}: {why}")
     if args.scenario is not None:
         _readable(args.scenario, "--scenario")
         record = _output(args.record, "--record")

@@ -29,6 +29,7 @@ from __future__ import annotations
 import collections
 import gc
 import json
+import os
 import queue
 import sys
 import threading
@@ -187,6 +188,37 @@ class LiveSummary:
     overruns_behind: int = 0              # overruns of blocks not computed by their due time
     at_risk_blocks: int = 0               # published in the lease before a cut: maybe lost
     dropped_blocks: int = 0               # not published: the link took nothing for HOLD_S
+
+
+# SCHED_RR priority of `rig run --realtime` (run.realtime): above every normally scheduled
+# process, so the pacing thread wakes when due even with both cores busy with the recorder,
+# diagnostics and viewer; well below the kernel's own real-time threads (50). Chosen.
+RT_PRIORITY = 10
+
+
+def realtime_scheduling(priority: int = RT_PRIORITY, *, probe: bool = False) -> str:
+    """Put every thread of this process (those started at import too: BLAS's workers),
+    and every thread started from now on (zenoh's, the sender's, the computing one), under
+    SCHED_RR at ``priority``; ``probe``: only try on the calling thread, and go back to
+    normal scheduling. Returns '' or why it cannot (one line)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return "real-time scheduling is not available on this system (Linux only)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        if not probe:
+            for tid in map(int, os.listdir("/proc/self/task")):
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+                except ProcessLookupError:
+                    pass                       # ended meanwhile
+    except PermissionError:
+        return (f"SCHED_RR priority {priority} is not permitted to this user "
+                f"(needs CAP_SYS_NICE or an rtprio limit >= {priority}: ulimit -r)")
+    except OSError as e:
+        return f"SCHED_RR priority {priority}: {e.strerror}"
+    if probe:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return ""
 
 
 @dataclass

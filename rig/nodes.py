@@ -89,6 +89,12 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
         if zenoh_config:
             cmd += ["--zenoh-config", zenoh_config]
         recorder = subprocess.Popen(cmd)
+    if cfg["run"]["realtime"]:       # after the monitors are spawned (they stay normal), before zenoh's threads
+        from .live import RT_PRIORITY, realtime_scheduling
+
+        if why := realtime_scheduling():
+            raise ValueError(f"run.realtime: {why}")
+        print(f"rig: pacing and publishing under SCHED_RR priority {RT_PRIORITY}", file=sys.stderr)
     session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
     try:
         if recorder is not None and not _wait_token(session, f"rig/{rig_id}/node/recorder", 20.0):

@@ -226,3 +226,62 @@ def test_rig_run_view_starts_a_viewer_that_ends_with_the_rig():
     assert r.returncode == 0, r.stderr
     assert "view: web viewer at http://127.0.0.1:" in r.stderr           # no display here: web, loopback
     assert "finished: rig finished" in r.stderr and " 0 missing" in r.stderr
+
+
+def _rr_permitted() -> bool:
+    from rig.live import realtime_scheduling
+
+    return realtime_scheduling(probe=True) == ""
+
+
+def _policy(tid: int) -> int:
+    import os
+
+    try:
+        return os.sched_getscheduler(tid)
+    except OSError:
+        return -1                                  # the thread ended meanwhile
+
+
+@pytest.mark.skipif(not _rr_permitted(), reason="SCHED_RR not permitted to this user (CAP_SYS_NICE / ulimit -r)")
+def test_realtime_rig_runs_its_threads_under_sched_rr_and_its_recorder_normally(tmp_path):
+    import os
+
+    out = tmp_path / "rt.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "rig", "run", "--realtime", "--rpm", "3000", "--duration", "4",
+                          "--record", str(out), "--set", f"bus.endpoint={_free_endpoint()}", "--set", "sim.settle=0.2"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        err = []
+        for line in p.stderr:
+            err.append(line)
+            if line.startswith("rig: t ="):
+                break
+        tids = [int(t) for t in os.listdir(f"/proc/{p.pid}/task")]
+        rig_policies = {_policy(t) for t in tids} - {-1}
+        kids = [int(c) for t in tids for c in Path(f"/proc/{p.pid}/task/{t}/children").read_text().split()]
+        kid_policies = {_policy(t) for k in kids for t in map(int, os.listdir(f"/proc/{k}/task"))} - {-1}
+        rest, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, "".join(err)
+    assert "under SCHED_RR priority 10" in "".join(err)
+    assert rig_policies == {os.SCHED_RR}, rig_policies          # zenoh's, the sender's and compute threads too
+    assert kids and kid_policies == {os.SCHED_OTHER}, kid_policies   # the recorder it spawned: normal
+
+
+def test_realtime_not_permitted_is_one_line_and_exit_2(monkeypatch, capsys):
+    import os
+
+    from rig.cli import main
+
+    def refuse(*_a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert main(["run", "--realtime", "--rpm", "1000", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rig: error: --realtime: SCHED_RR priority 10 is not permitted"), err
+    assert main(["run", "--set", "run.realtime=true", "--rpm", "1000", "--duration", "0.1"]) == 2
+    assert capsys.readouterr().err.startswith("rig: error: run.realtime: ")
