@@ -37,7 +37,6 @@ import argparse
 import os
 import re
 import shlex
-import socket
 import subprocess
 import sys
 import tempfile
@@ -51,16 +50,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from replay.timing import Floor  # noqa: E402
+from _common import free_endpoint, table  # noqa: E402
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def free_endpoint() -> str:
-    while True:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if port != 7447:
-            return f"tcp/127.0.0.1:{port}"
 
 
 def rss_kb(pid: int) -> int | None:

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -44,14 +43,9 @@ if str(ROOT) not in sys.path:            # this checkout's modules, not an insta
     sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from _common import free_endpoint  # noqa: E402
 
 CHANNELS = ("disk1_v", "disk1_h", "disk2_v", "disk2_h", "support3_v", "support3_h", "frame3_v", "frame3_h")
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def load() -> str:

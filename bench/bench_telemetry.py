@@ -36,7 +36,6 @@ import argparse
 import json
 import os
 import shlex
-import socket
 import struct
 import subprocess
 import sys
@@ -50,21 +49,13 @@ if str(ROOT) not in sys.path:            # this checkout's modules, not an insta
     sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+from _common import free_endpoint, table  # noqa: E402
 
 RATE_102K = ["sim.fs=102400", "daq.sample_rate=102400"]
 HEADER = struct.Struct("<qq")            # plain payloads: sequence, due time (ns since epoch)
 
 
 # ---------------------------------------------------------------------------- helpers
-
-def free_endpoint() -> str:
-    """A loopback endpoint on a port the OS says is free (never 7447)."""
-    while True:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if port != 7447:
-            return f"tcp/127.0.0.1:{port}"
 
 
 def loadavg() -> str:
