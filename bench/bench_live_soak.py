@@ -157,18 +157,6 @@ def gaps(seqs: list[int]) -> tuple[int, int]:
     return int(np.sum(d[d > 1] - 1)), int(np.sum(d < 1))
 
 
-def table(title: str, header: list[str], rows: list[list], notes=()) -> None:
-    cells = [[str(c) for c in r] for r in [header, *rows]]
-    w = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    print(f"\n{title}")
-    for j, r in enumerate(cells):
-        print("  " + "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)))
-        if j == 0:
-            print("  " + "  ".join("-" * x for x in w))
-    for n in notes:
-        print(f"  {n}")
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="minutes of rig time (default 10)")

@@ -66,18 +66,6 @@ def command(args: list[str]) -> str:
     return "PYTHONPATH=. .venv/bin/python bench/bench_telemetry.py " + " ".join(shlex.quote(a) for a in args)
 
 
-def table(title: str, header: list[str], rows: list[list], notes: list[str] = ()) -> None:
-    cells = [[str(c) for c in r] for r in [header, *rows]]
-    w = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    print(f"\n{title}")
-    for j, r in enumerate(cells):
-        print("  " + "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)))
-        if j == 0:
-            print("  " + "  ".join("-" * x for x in w))
-    for n in notes:
-        print(f"  {n}")
-
-
 def pct(a, q) -> float:
     return float(np.percentile(np.asarray(a, float), q)) if len(a) else float("nan")
 
