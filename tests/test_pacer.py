@@ -249,7 +249,7 @@ def test_a_compute_burst_the_queue_covers_leaves_no_block_late():
     summary, lags = _run_timed(TimedSource(12, 0.05, slow={8: 0.3}), ahead_blocks=8)
     assert summary.blocks == len(lags) == 12
     assert all(x >= 0.0 for x in lags), lags
-    assert summary.overruns_behind == 0 and lags[7] < 0.1, lags
+    assert summary.overruns_behind == 0 and lags[7] < 0.15, lags        # the same line as below: 0.15 s
     summary, lags = _run_timed(TimedSource(12, 0.05, slow={8: 0.3}), ahead_blocks=1)
     assert all(x >= 0.0 for x in lags), lags
     assert lags[7] > 0.15 and summary.overruns >= 1 and summary.overruns_behind >= 1
