@@ -569,7 +569,8 @@ def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, fr
                 p.wait()
     err, rp_log, rp_out = rec_err.text(), rp_err.text(), rp_stdout.text()
     assert rp.returncode == 0 and recorder.returncode == 0, rp_log + err
-    assert "finished: publishers finished" in err and "0 missing by sequence" in err, err
+    assert "finished: publishers finished" in err and "0 missing by sequence" in err, \
+        f"recorder:\n{err}\nreplay:\n{rp_log}{rp_out}"                   # the replay's side of a gap too
     assert "replay: cut off from the router at t = " in rp_log and "replay: going on after" in rp_log, rp_log
     print(f"\n{' '.join(replay_args) or '1x'}: {rp_out.strip()}\n"
           + "\n".join(ln for ln in rp_log.splitlines() if "waiting" in ln or "going on" in ln))
