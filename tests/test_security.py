@@ -92,16 +92,18 @@ def sessions():
             s.close()
 
 
-def _publish_through(pub_session, sub: Collector, payload: bytes, key="rig/x/sensor/a") -> bool:
-    """A reliable BLOCK publisher (as the rig's data) that waits for the subscriber, then
-    puts until the payload arrives (bounded)."""
+def _publish_through(pub_session, sub: Collector, payload: bytes, key="rig/x/sensor/a",
+                     also: tuple[Collector, ...] = ()) -> bool:
+    """A reliable BLOCK publisher (as the rig's data) that waits for a subscriber, then
+    puts until the payload arrives at ``sub`` and every one of ``also`` (bounded): a
+    subscription declared just before may reach the router after the first one has."""
     pub = bus.data_publisher(pub_session, key, "rig.v1.SampleBlock")
     try:
         bus.wait_for_subscribers(pub, POSITIVE_WAIT_S)
         t_end = time.monotonic() + POSITIVE_WAIT_S
         while time.monotonic() < t_end:
             pub.put(payload)
-            if _until(lambda: sub.has(payload), 0.25):
+            if _until(lambda: all(c.has(payload) for c in (sub, *also)), 0.25):
                 return True
         return False
     finally:
@@ -321,11 +323,9 @@ def test_acl_only_the_rig_publishes_sensor_data(tmp_path, sessions):
     at_rec, at_viewer, at_rig = Collector(rec), Collector(viewer), Collector(rig)
 
     # the rig's data reaches both subscribers: others may subscribe
-    assert _publish_through(rig, at_rec, b"rig-0")
-    assert _until(lambda: at_viewer.has(b"rig-0")), "viewer may subscribe to the rig's data"
+    assert _publish_through(rig, at_rec, b"rig-0", also=(at_viewer,)), "viewer may subscribe to the rig's data"
     # diagnostics may publish its reports (the path from a non-rig node works)
-    assert _publish_through(diag, at_rec, b"diag-0", key="rig/x/diag/disk1_v")
-    assert _until(lambda: at_viewer.has(b"diag-0"))
+    assert _publish_through(diag, at_rec, b"diag-0", key="rig/x/diag/disk1_v", also=(at_viewer,))
 
     # others' puts on the rig's sensor key are dropped at the router, while the rig's go on
     pubs = {n: bus.data_publisher(s, "rig/x/sensor/a", "rig.v1.SampleBlock")
