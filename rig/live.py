@@ -204,13 +204,11 @@ def realtime_scheduling(priority: int = RT_PRIORITY, *, probe: bool = False) -> 
     if not hasattr(os, "sched_setscheduler"):
         return "real-time scheduling is not available on this system (Linux only)"
     try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
-        if not probe:
-            for tid in map(int, os.listdir("/proc/self/task")):
-                try:
-                    os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
-                except ProcessLookupError:
-                    pass                       # ended meanwhile
+        for tid in [0] if probe else map(int, os.listdir("/proc/self/task")):   # 0: the calling thread
+            try:
+                os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+            except ProcessLookupError:
+                pass                           # ended meanwhile
     except PermissionError:
         return (f"SCHED_RR priority {priority} is not permitted to this user "
                 f"(needs CAP_SYS_NICE or an rtprio limit >= {priority}: ulimit -r)")

@@ -372,7 +372,7 @@ def _through_an_outage(tmp_path, *, outage: str):
         time.sleep(3.0)                                        # the recording goes on
         diag_alive = diag.poll() is None
         rig.send_signal(signal.SIGTERM)
-        for name, p, lines in (("rig", rig, rig_err), ("recorder", recorder, rec_err), ("diagnose", diag, diag_err)):
+        for name, p in (("rig", rig), ("recorder", recorder), ("diagnose", diag)):
             try:
                 p.wait(timeout=30)
             except subprocess.TimeoutExpired:
