@@ -14,7 +14,7 @@ targets (publish lag p99 < 50 ms, no drift over 10 minutes, overruns counted):
 - the rig's own publish lag (Pacer: last put of a block returned − due), from its summary
   line, and the overruns of the last ``RigStatus`` in the file;
 - the machine's own floor over the same minutes (``replay.timing.Floor``, started when the
-  rig's first status line comes: a plain process sleeping to each 40 ms due time and
+  rig's first status line comes: a plain process sleeping to each block's due time and
   handing it to another through a pipe, no zenoh and none of our code): how late it had
   each, p50/p99/max, beside the rig's publish lag, so a p99 is judged against what this
   machine lets any process do then;
@@ -48,7 +48,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+if str(ROOT) not in sys.path:            # this checkout's modules, not an installed copy
+    sys.path.insert(0, str(ROOT))
+from rig.config import load_config  # noqa: E402
 from replay.timing import Floor  # noqa: E402
 from _common import free_endpoint, table  # noqa: E402
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -168,6 +170,7 @@ def main(argv=None) -> int:
                     help="run `rig view --save` (a headless Rerun recording) beside it")
     a = ap.parse_args(argv)
     dur = a.minutes * 60.0
+    floor_block_s = float(load_config(sets=a.set)["run"]["block_s"])   # the floor's schedule: the rig's
     if a.profile == "default" and a.minutes > 2:
         ap.error("--profile default is 2 min long; use ramp or updown for more")
     prof = {"ramp": ["--ramp", "1000:7000", "--duration", f"{dur:g}"],
@@ -238,8 +241,8 @@ def main(argv=None) -> int:
     floor = None
     while p.poll() is None and t_running[0] is None:
         time.sleep(0.02)
-    if t_running[0] is not None:            # the rig's blocks are due every 40 ms from now on
-        floor = Floor(np.arange(1, int(dur / 0.04)) * 0.04, lead_s=0.04)
+    if t_running[0] is not None:            # the rig's blocks are due every block_s from now on
+        floor = Floor(np.arange(1, int(dur / floor_block_s)) * floor_block_s, lead_s=floor_block_s)
     try:
         rc = p.wait(timeout=dur + 300)
     except subprocess.TimeoutExpired:
