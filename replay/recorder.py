@@ -162,7 +162,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     asks_queryable, asks = bus.serve_later(session, received_key)
     me = {"id": str(session.zid()), "keys": key_expr}
     routes: dict[tuple[str, str | None], _Route | None] = {}
-    uplink = bus.Uplink()
+    uplink, links = bus.Uplink(), bus.RouterLinks(session)
     t_quiet = None
     # the heap of imports out of the collector's way: a full collection walking it held the
     # GIL for 20-70 ms here, and the receive times are taken under the GIL (bus.Inbox)
@@ -229,11 +229,12 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 snap.trigger(*triggers.get_nowait())
             batch = inbox.get_batch(0.1)
             now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
-            change = uplink.update(bus.routers(session), now)
-            if change == "lost":
-                log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
-            elif change == "back":
-                log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
+            for t_change, n_routers in links.changes():
+                change = uplink.update(n_routers, t_change)
+                if change == "lost":
+                    log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
+                elif change == "back":
+                    log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
             if not batch:
                 while asks:                         # the inbox is empty: everything that came is counted
                     bus.answer(asks.popleft(), received_key, json.dumps({**me, "received": received}).encode())
@@ -268,6 +269,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
         for sub in listeners:
             sub.undeclare()
         tok.undeclare()
+        links.close()
     summary.missing = dict(tracker.missing)
     summary.missing_samples = dict(tracker.missing_samples)
     summary.outages = list(uplink.outages)

@@ -50,7 +50,6 @@ SPIN_S = 0.001      # a message due within this is waited for by polling the clo
 # so that whatever a cut destroyed is still here.
 RESEND_BYTES = 64_000_000
 RECEIVED_KEYS = RECEIVED_KEY.format(rid="*")   # every recorder, whatever rig id it records
-LINK_POLL_S = 0.05   # the router count is a call into zenoh: at --max, once a message cost ~10 %
 
 
 @dataclass
@@ -143,13 +142,11 @@ class _Reach:
     then are their baselines); ``sent`` is what it published."""
 
     def __init__(self, session, clock: Callable[[], float]):
-        self.session, self.clock = session, clock
-        self.uplink = bus.Uplink()
+        self.uplink, self.links = bus.Uplink(), bus.RouterLinks(session, clock)
         self.matched: set[str] = set()
         self.sent = Sent()
         self.recorders: dict[str, dict] = {}
         self._listeners: list = []
-        self._t_poll = -1e9
 
     def watch(self, topic: str, pub) -> None:
         def on(status, topic=topic) -> None:
@@ -160,12 +157,9 @@ class _Reach:
             self.matched.add(topic)
 
     def poll(self, log_line: Callable[[str], None]) -> None:
-        """Look at the router count (at most every ``LINK_POLL_S`` while subscribers match:
-        when they all go, it may be the link), saying what changed."""
-        now = self.clock()
-        if now - self._t_poll >= (LINK_POLL_S if self.matched else 0.005):
-            self._t_poll = now
-            if self.uplink.update(bus.routers(self.session), now) == "back":
+        """Take in the router count's changes (``bus.RouterLinks``), saying when it came back."""
+        for t_change, n_routers in self.links.changes():
+            if self.uplink.update(n_routers, t_change) == "back":
                 log_line(f"replay: back on the router after {self.uplink.outages[-1]:.1f} s")
 
     def got(self, answers: dict[str, dict]) -> dict[str, dict[str, int]]:
@@ -176,6 +170,7 @@ class _Reach:
     def close(self) -> None:
         for lst in self._listeners:
             lst.undeclare()
+        self.links.close()
 
 
 class _Node:

@@ -11,7 +11,8 @@ reason (``_base_config``).
 Reconnection: zenoh retries a lost link to its ``connect`` endpoints forever (client and
 peer alike); ``RECONNECT_RETRY`` makes it retry quickly, also in a user's file that sets
 no ``connect/retry``. Samples published while a node is cut off go nowhere: the sequence
-numbers show the gap to every subscriber, ``Uplink`` tells the node itself.
+numbers show the gap to every subscriber, ``Uplink`` (fed by ``RouterLinks``) tells the
+node itself.
 
 A link that stalls without closing (a frozen router, a pulled cable) is closed by zenoh
 when its lease runs out (``LEASE_MS``); until then what is published waits in the
@@ -344,9 +345,46 @@ def watch_liveliness(session: zenoh.Session, key_expr: str,
     return session.liveliness().declare_subscriber(key_expr, cb, history=True)
 
 
-def routers(session: zenoh.Session) -> int:
-    """How many routers this session has a link to now (0 for a peer without one)."""
-    return len(list(session.info.routers_zid()))
+class RouterLinks:
+    """This session's links to routers as zenoh reports them opening and closing (its
+    transport events), each change kept with when it happened. Polling the router count
+    instead misses an outage that ends between two polls, or while the poller is held up
+    (seen: a rig whose count never read 0 through a 1.5 s link cut). ``clock`` in seconds."""
+
+    def __init__(self, session: zenoh.Session, clock: Callable[[], float] = time.monotonic):
+        self._clock, self._lock = clock, threading.Lock()
+        self._open: set[str] = set()
+        self._changes: list[tuple[float, int]] = []
+        # the links open now read here, not as the listener's history: that comes later, on
+        # zenoh's thread, and the count would read 0 until then
+        self._listener = session.info.declare_transport_events_listener(self._on_event)
+        with self._lock:
+            self._open |= {str(t.zid) for t in session.info.transports() if t.whatami == zenoh.WhatAmI.ROUTER}
+            if self._open:
+                self._changes.append((self._clock(), len(self._open)))
+
+    def _on_event(self, event: zenoh.TransportEvent) -> None:
+        if event.transport.whatami != zenoh.WhatAmI.ROUTER:
+            return
+        zid = str(event.transport.zid)
+        with self._lock:
+            (self._open.add if event.kind == zenoh.SampleKind.PUT else self._open.discard)(zid)
+            self._changes.append((self._clock(), len(self._open)))
+
+    @property
+    def count(self) -> int:
+        """How many routers this session has a link to now (0 for a peer without one)."""
+        with self._lock:
+            return len(self._open)
+
+    def changes(self) -> list[tuple[float, int]]:
+        """Since the last call, in order: (when, the router count after the change)."""
+        with self._lock:
+            out, self._changes = self._changes, []
+        return out
+
+    def close(self) -> None:
+        self._listener.undeclare()
 
 
 @dataclass

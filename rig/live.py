@@ -224,8 +224,9 @@ class LinkLedger:
     """What a paced publisher knows of the blocks its link may have lost: those published
     while cut off from the router (lost), those handed in the lease before a cut (perhaps
     lost: a stalled link's sockets held them when it closed) and those the sender refused
-    (dropped: the link took nothing for ``hold_s``). Pure: fed the router count and each
-    block's outcome with a clock (s); each call returns the line to log, or ''."""
+    (dropped: the link took nothing for ``hold_s``). Pure: fed the router count's changes
+    (``bus.RouterLinks``) and each block's outcome with a clock (s); each call returns the
+    line to log, or ''."""
     lease_s: float
     hold_s: float
     uplink: bus.Uplink = field(default_factory=bus.Uplink)
@@ -241,8 +242,8 @@ class LinkLedger:
         return "; ".join(self.notes.values())
 
     def link(self, n_routers: int, now: float, t_s: float, *, keep_s: float) -> str:
-        """Before the block of simulated time ``t_s``: the router count. A block handed more
-        than ``keep_s`` ago has left (or was refused)."""
+        """A change of the router count, at ``now``, seen before the block of simulated time
+        ``t_s``. A block handed more than ``keep_s`` before it had left (or was refused)."""
         while self.handed and self.handed[0] < now - keep_s:
             self.handed.popleft()
         change = self.uplink.update(n_routers, now)
@@ -325,6 +326,7 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
                           blocks=0, rpm=float(source.profile.rpm[0]), **status_args))
     n_blocks = 0
     ledger = LinkLedger(lease_s=lease_s, hold_s=HOLD_S)
+    links = bus.RouterLinks(session, clock=pacer.clock)
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
     ahead = Ahead(source.blocks(), ahead_blocks)    # after start_ns: the blocks' times derive from it
@@ -342,10 +344,11 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
             if stop.wait(pacer.wait_s(blk.t_end_s)):
                 reason = stop.reason or "stopped"
                 break
+            for t_change, n_routers in links.changes():      # each as it happened, none missed
+                if line := ledger.link(n_routers, t_change, blk.t_end_s,
+                                       keep_s=sender.stuck_s() + lease_s + source.block_s):
+                    log(line)
             now = pacer.clock()
-            if line := ledger.link(bus.routers(session), now, blk.t_end_s,
-                                   keep_s=sender.stuck_s() + lease_s + source.block_s):
-                log(line)
             if line := ledger.published(publish(*blk.messages), now, blk.t_end_s):
                 log(line)
             lag = pacer.published(blk.t_end_s, computed_late=computed_late)
@@ -370,6 +373,7 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         gc.unfreeze()
         ahead.close()
         sender.close()
+        links.close()
         queryable.undeclare()
         tok.undeclare()
         for p in pubs.values():

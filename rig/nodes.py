@@ -282,16 +282,17 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
 
         watch = bus.watch_liveliness(session, f"rig/{rid}/node/*", on_live)
         uplink = bus.Uplink()            # a dropped link or router takes the rig's token away for a while
+        links = bus.RouterLinks(session)
         print(f"diagnose: live on rig/{rid}/sensor/* → rig/{rid}/diag/<channel>, {window_s:g} s windows "
               f"every {hop_s:g} s", file=sys.stderr)
         with stop_on_signals() as stop:
             while not stop.is_set():
                 item = inbox.get(0.2)
                 now = time.monotonic()          # after the wait: a token gone meanwhile is judged afresh
-                change = uplink.update(bus.routers(session), now)
-                if change:
-                    print("diagnose: cut off from the router, waiting for zenoh to reconnect" if change == "lost"
-                          else f"diagnose: back on the router after {uplink.outages[-1]:.1f} s", file=sys.stderr)
+                for t_change, n_routers in links.changes():
+                    if change := uplink.update(n_routers, t_change):
+                        print("diagnose: cut off from the router, waiting for zenoh to reconnect" if change == "lost"
+                              else f"diagnose: back on the router after {uplink.outages[-1]:.1f} s", file=sys.stderr)
                 if item is None:
                     if uplink.left(list(publishers.values()), now):
                         reason = "publishers left the network"
@@ -321,6 +322,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
         inbox.close()
         watch.undeclare()
         tok.undeclare()
+        links.close()
     finally:
         session.close()
     lat = np.array(latencies) if latencies else np.zeros(1)

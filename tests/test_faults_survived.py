@@ -450,6 +450,35 @@ def test_the_rigs_link_dropped_the_recorder_waits_for_it_and_counts_the_gap(tmp_
     _figures("link drop", err, rig_log, rig_out, _assert_gaps_exact(err, out, rig_out))
 
 
+def test_a_link_cut_and_back_between_two_looks_is_still_seen_with_its_times(tmp_path):
+    """``bus.RouterLinks`` keeps each change of the router count as zenoh reports it: a
+    node that does not look while its link is cut (a loop held up, or one that looks too
+    seldom) still sees the cut and the reconnection afterwards, with when they happened."""
+    port, router_cfg, _ = _local_router(tmp_path)
+    router, proxy = _router(router_cfg, port), _Proxy(port)
+    session = bus.open_session(_client_cfg(tmp_path / "c.json5", proxy.port))
+    links = bus.RouterLinks(session)
+    try:
+        assert [n for _, n in links.changes()] == [1] and links.count == 1      # the link it opened with
+        t_cut = time.monotonic()
+        proxy.cut()
+        time.sleep(0.6)
+        proxy.restore()
+        t_end = time.monotonic() + 10
+        while links.count == 0 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        (t_lost, n_lost), (t_back, n_back) = changes = links.changes()
+    finally:
+        links.close()
+        session.close()
+        proxy.cut()
+        router.kill()
+        router.wait()
+    assert (n_lost, n_back) == (0, 1), changes
+    assert t_cut <= t_lost < t_cut + 0.3, (t_cut, changes)          # zenoh saw the socket close
+    assert 0.6 <= t_back - t_cut < 0.6 + 1.0, (t_cut, changes)         # back within a retry period (0.5 s)
+
+
 def test_a_frozen_router_ends_with_the_lease_and_the_gap_is_counted_exactly(tmp_path):
     """The router frozen (SIGSTOP) for 4.5 s, then resumed: no link closes, nothing flows.
     After the 3 s lease every node takes its link as lost, reconnects once the router runs
@@ -471,6 +500,7 @@ def test_a_publisher_on_a_frozen_router_never_holds_up_its_caller(tmp_path):
     port, router_cfg, client_cfg = _local_router(tmp_path)
     router = _router(router_cfg, port)
     a, b = bus.open_session(client_cfg), bus.open_session(client_cfg)
+    links = bus.RouterLinks(a)
     sender = bus.Sender(wait_s=0.02, hold_s=0.5)
     try:
         sub = b.declare_subscriber("rig/t/sensor/x", lambda s: None)
@@ -481,12 +511,13 @@ def test_a_publisher_on_a_frozen_router_never_holds_up_its_caller(tmp_path):
         while time.monotonic() - t0 < 9.0:
             t = time.monotonic()
             ok = sender.send([(pub, b"\0" * 400_000)])
-            sends.append((t - t0, time.monotonic() - t, ok, bus.routers(a)))
+            sends.append((t - t0, time.monotonic() - t, ok, links.count))
             time.sleep(max(0.0, 0.02 - (time.monotonic() - t)))
         sub.undeclare()
     finally:
         router.send_signal(signal.SIGCONT)
         sender.close()
+        links.close()
         a.close()
         b.close()
         router.kill()

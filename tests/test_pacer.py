@@ -90,8 +90,14 @@ class SlowSession:
         pass
 
     @property
-    def info(self):                    # a peer without a router (rig.bus.routers)
-        return type("Info", (), {"routers_zid": staticmethod(lambda: [])})()
+    def info(self):                    # a peer without a router: no transport events (rig.bus.RouterLinks)
+        return self
+
+    def declare_transport_events_listener(self, cb, history=False):
+        return self
+
+    def transports(self):
+        return []
 
 
 class FakeSource:
