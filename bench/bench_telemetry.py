@@ -187,7 +187,7 @@ def sub_main(a) -> None:
                     break
                 continue
             t0 = time.perf_counter()
-            key, schema, data, recv = item
+            key, schema, data, recv, _ = item
             msg = wire.decode(wire.BY_SCHEMA[schema], data)
             _, seq = wire.stamp(msg)
             seen(key, seq, recv, len(data))

@@ -22,7 +22,9 @@ log's messages and nothing else (and replaying it again cannot stop a recorder e
 The recorder answers queries on ``rig/<id>/recorder/received`` (``RECEIVED_KEY``) with how
 many messages it has received per topic, once everything that arrived before the query is
 taken from its inbox: a replay cut off from it asks, and sends again exactly what the
-recorder lacks (``replay.replayer``).
+recorder lacks (``replay.replayer``). It counts a replay's messages in the replay's order
+(``ReplayOrder``), so that what it has is a prefix of what was sent even when a router
+delivered some after the ones it lost.
 """
 
 from __future__ import annotations
@@ -90,6 +92,95 @@ class SequenceTracker:
         return sum(self.missing.values())
 
 
+# How long a replay's messages that came after a hole in its order wait for the replay to
+# send the hole again (it does once it is back on the router and has asked what we have,
+# within rig.bus.REJOIN_S), and how much of them is held; past either they are written
+# with the hole, which the sequence numbers then report as a gap.
+HOLD_S = 2 * bus.REJOIN_S
+HOLD_BYTES = 64_000_000
+
+
+class ReplayOrder:
+    """A replay's messages back in the replay's order, so that what it sends again after a
+    cut lands where it belongs. A router that was frozen can deliver messages it held after
+    the ones it lost (seen: 21 missing in the middle of each topic); what the recorder has
+    is then no prefix of what was sent, and the replay, told how many it has, would send
+    again from too late. Each replayed message carries its number in the replay's order of
+    its rig and on its topic (``wire.replay_number``). A recorder that takes every topic
+    of the rigs it records orders each rig's messages as one stream (``by_rig``: the file
+    then keeps the log's order across topics too); one that takes some topics, each topic
+    on its own. Messages after a hole in their stream wait for it (up to ``hold_s``,
+    ``max_bytes`` in all); copies of messages already taken are dropped and counted.
+    Pure: items in, the items to write now out, with a clock (s)."""
+
+    def __init__(self, by_rig: bool, hold_s: float = HOLD_S, max_bytes: int = HOLD_BYTES):
+        self.by_rig, self.hold_s, self.max_bytes = by_rig, hold_s, max_bytes
+        self.copies = 0                       # messages that came twice (dropped)
+        self.given_up = 0                     # holes not filled in time (written past)
+        self._next: dict[tuple, int] = {}                 # stream → the number due next
+        self._early: dict[tuple, dict[int, tuple]] = {}   # stream → number → item, after a hole
+        self._since: dict[tuple, float] = {}              # stream → since when it waits for a hole
+        self._bytes = 0
+
+    def take(self, replay: str, order: int, number: int, item: tuple, now: float) -> list[tuple]:
+        """``item`` (topic ``item[0]``, payload ``item[2]``), the replay's ``order``-th message
+        of its rig and ``number``-th on its topic: what may be written now, in order."""
+        topic = item[0]
+        if self.by_rig:                           # rig/<id>/...: the replay's order of rig <id>
+            stream, n = (replay, topic.split("/")[1] if topic.startswith("rig/") else topic), order
+        else:
+            stream, n = (replay, topic), number
+        due = self._next.get(stream)
+        early = self._early.get(stream, {})
+        if due is None:                           # its first here: it starts the stream
+            self._next[stream] = n + 1
+            return [item]
+        if n < due or n in early:
+            self.copies += 1
+            return []
+        if n > due:
+            self._early.setdefault(stream, {})[n] = item
+            self._since.setdefault(stream, now)
+            self._bytes += len(item[2])
+            return self.release_all() if self._bytes > self.max_bytes else []
+        out = [item]
+        n += 1
+        while n in early:
+            out.append(early.pop(n))
+            self._bytes -= len(out[-1][2])
+            n += 1
+        self._next[stream] = n
+        if early:
+            self._since[stream] = now             # a later hole: waited on from now
+        else:
+            self._early.pop(stream, None)
+            self._since.pop(stream, None)
+        return out
+
+    def due(self, now: float) -> list[tuple]:
+        """What waited ``hold_s`` for its hole: written past it, in order."""
+        return [it for st, t in list(self._since.items()) if now - t >= self.hold_s for it in self._give_up(st)]
+
+    def release_all(self) -> list[tuple]:
+        """Everything waiting, past its holes (at the end, or when too much waits)."""
+        return [it for st in list(self._early) for it in self._give_up(st)]
+
+    @property
+    def waiting(self) -> int:
+        return sum(map(len, self._early.values()))
+
+    def _give_up(self, stream: tuple) -> list[tuple]:
+        early = self._early.pop(stream, {})
+        self._since.pop(stream, None)
+        if not early:
+            return []
+        self.given_up += 1
+        self._next[stream] = max(early) + 1
+        out = [early[n] for n in sorted(early)]
+        self._bytes -= sum(len(it[2]) for it in out)
+        return out
+
+
 @dataclass
 class RecordSummary:
     files: list[Path]
@@ -97,6 +188,7 @@ class RecordSummary:
     bytes: int = 0
     skipped: int = 0                  # samples that were not our messages (counted, not written)
     replay_status: int = 0            # status of a replay node (seen, not written)
+    copies: int = 0                   # replayed messages that came twice (dropped: ReplayOrder)
     snapshots: list[Path] = field(default_factory=list)
     missing: dict[str, int] = field(default_factory=dict)          # blocks/messages, per topic
     missing_samples: dict[str, int] = field(default_factory=dict)  # samples, per sensor topic
@@ -169,9 +261,23 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     gc.collect()
     gc.freeze()
 
+    # every topic of each rig it records (not a few of them): a rig's replayed messages are one stream
+    order = ReplayOrder(by_rig=key_expr in ("rig/**", "rig/*/**", f"rig/{rid}/**"))
+
+    def in_order(batch: list, now: float) -> list:
+        """The batch with replayed messages put in their replay's order (some wait)."""
+        out = []
+        for item in batch:
+            mark = wire.replay_number(item[4])
+            if mark is None:
+                out.append(item)
+            else:
+                out += order.take(*mark, item, now)
+        return out
+
     def take(batch: list) -> bool:
         """Write a batch of samples; False when writing failed (the reason is said)."""
-        for key, schema, data, recv_ns in batch:
+        for key, schema, data, recv_ns, _ in batch:
             route = routes.get((key, schema), _UNSEEN)
             if route is _UNSEEN:
                 route = _route(key, schema)
@@ -235,6 +341,11 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                     log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
                 elif change == "back":
                     log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
+            if late := order.due(now):
+                log(f"record: a replay did not send again within {order.hold_s:g} s what it lost; "
+                    f"{len(late)} of its messages that waited for it are written past the hole")
+                if not take(late):
+                    break
             if not batch:
                 while asks:                         # the inbox is empty: everything that came is counted
                     bus.answer(asks.popleft(), received_key, json.dumps({**me, "received": received}).encode())
@@ -250,10 +361,14 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                     if stop.is_set() or time.monotonic() - t_quiet > 0.3:
                         summary.reason = stop.reason or ("publishers finished" if done else
                                                          "publishers left the network")
+                        if rest := order.release_all():
+                            log(f"record: {len(rest)} replayed messages still waited for what the replay "
+                                "lost before them; written past the hole")
+                            take(rest)
                         break
                 continue
             t_quiet = None
-            if not take(batch):
+            if not take(in_order(batch, now)):
                 break
     finally:
         if writer is not None:
@@ -273,6 +388,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     summary.missing = dict(tracker.missing)
     summary.missing_samples = dict(tracker.missing_samples)
     summary.outages = list(uplink.outages)
+    summary.copies = order.copies
     return summary
 
 

@@ -91,26 +91,35 @@ def window(log: LogFiles, opts: PlayOptions) -> tuple[Callable[[str], bool] | No
 
 class Sent:
     """What the replay published: a count per topic, and the last ``max_bytes`` of it kept,
-    each message with its number on its topic (1, 2, ... in publishing order)."""
+    each message with its number on its topic (1, 2, ... in publishing order) and its
+    attachment (``wire.replay_mark``: that number and the one in the order of its rig; the
+    same when it is sent again)."""
 
-    def __init__(self, max_bytes: int = RESEND_BYTES):
+    def __init__(self, replay_id: str = "", max_bytes: int = RESEND_BYTES):
+        self.replay_id = replay_id
         self.count: dict[str, int] = {}
-        self.kept: collections.deque[tuple[LogMessage, int]] = collections.deque()
+        self.order: dict[str | None, int] = {}     # per rig id (rig_id of the topic)
+        self.kept: collections.deque[tuple[LogMessage, int, bytes]] = collections.deque()
         self.max_bytes, self._bytes = max_bytes, 0
 
-    def add(self, m: LogMessage) -> None:
+    def add(self, m: LogMessage) -> bytes:
+        """Count ``m`` in; its attachment."""
         n = self.count[m.topic] = self.count.get(m.topic, 0) + 1
-        self.kept.append((m, n))
+        rid = rig_id(m.topic)
+        g = self.order[rid] = self.order.get(rid, 0) + 1
+        mark = wire.replay_mark(self.replay_id, g, n)
+        self.kept.append((m, n, mark))
         self._bytes += len(m.data)
         while self._bytes > self.max_bytes and len(self.kept) > 1:
             self._bytes -= len(self.kept.popleft()[0].data)
+        return mark
 
     def lacking(self, got: dict[str, int], keep: Callable[[str], bool]) -> tuple[int, int]:
         """For a recorder that has the first ``got[topic]`` of each topic's messages (a link
         delivers in order, so what it has is a prefix): (index into ``kept`` of the first
         message it lacks, how many it lacks of those no longer kept), on the topics it ``keep``s."""
         start, first = len(self.kept), {}
-        for i, (m, n) in enumerate(self.kept):
+        for i, (m, n, _) in enumerate(self.kept):
             first.setdefault(m.topic, n)
             if start == len(self.kept) and n > got.get(m.topic, 0) and keep(m.topic):
                 start = i
@@ -144,7 +153,7 @@ class _Reach:
     def __init__(self, session, clock: Callable[[], float]):
         self.uplink, self.links = bus.Uplink(), bus.RouterLinks(session, clock)
         self.matched: set[str] = set()
-        self.sent = Sent()
+        self.sent = Sent(str(session.zid()))
         self.recorders: dict[str, dict] = {}
         self._listeners: list = []
 
@@ -309,8 +318,8 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
             lost += gone
         silent = len(reach.recorders) - len(starts)
         again = list(reach.sent.kept)[min(starts):] if starts else []
-        for m, _ in again:
-            publisher(m.topic, m.schema).put(m.data)
+        for m, _, mark in again:
+            publisher(m.topic, m.schema).put(m.data, attachment=mark)
         out.resent += len(again)
         out.lost += lost
         return (f"; sent again the {len(again)} messages the recorders lacked"
@@ -416,8 +425,7 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
             rid = rig_id(m.topic)
             if rid is not None and rid not in nodes:
                 node(rid)
-            publisher(m.topic, m.schema).put(m.data)
-            reach.sent.add(m)
+            publisher(m.topic, m.schema).put(m.data, attachment=reach.sent.add(m))
             out.unheard += not reach.matched
             n_bytes += len(m.data)
             if not opts.max_speed:

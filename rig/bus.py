@@ -226,7 +226,9 @@ class Inbox:
         self._sub = session.declare_subscriber(key_expr, self._put)
 
     def _put(self, sample: zenoh.Sample) -> None:
-        item = (str(sample.key_expr), schema_of(sample), sample.payload.to_bytes(), time.time_ns())
+        att = sample.attachment
+        item = (str(sample.key_expr), schema_of(sample), sample.payload.to_bytes(), time.time_ns(),
+                None if att is None else att.to_bytes())
         items = self._items
         if len(items) >= self.maxsize:
             if self._drop:
@@ -265,7 +267,7 @@ class Inbox:
             self._room.set()
 
     def get(self, timeout_s: float):
-        """(key, schema, payload, receive time ns), or None after the timeout."""
+        """(key, schema, payload, receive time ns, attachment or None), or None after the timeout."""
         if not self._wait(timeout_s):
             return None
         item = self._items.popleft()

@@ -197,8 +197,10 @@ def record(cfg: dict, *, out: Path, key_expr: str, zenoh_config: str | None,
     samples = f" ({sum(s.missing_samples.values())} samples)" if s.missing_samples else ""
     outages = (f"; cut off from the router {len(s.outages)}× ({', '.join(f'{o:.1f}' for o in s.outages)} s)"
                if s.outages else "")
+    copies = f", {s.copies} replayed messages that came twice dropped" if s.copies else ""
     print(f"record: {s.messages} messages ({s.bytes / 1e6:.1f} MB) in {files}{snaps}; {missing} missing by "
-          f"sequence{samples}, {s.skipped} foreign samples skipped{outages}; finished: {s.reason}", file=sys.stderr)
+          f"sequence{samples}, {s.skipped} foreign samples skipped{copies}{outages}; finished: {s.reason}",
+          file=sys.stderr)
     return 1 if s.reason.startswith(("disk full", "write failed")) else 0
 
 
@@ -298,7 +300,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
                         reason = "publishers left the network"
                         break
                     continue
-                key, schema, data, _ = item
+                key, schema, data, *_ = item
                 if schema == "rig.v1.RigStatus":
                     try:
                         st = wire.decode(wire.pb.RigStatus, data)

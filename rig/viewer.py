@@ -1329,12 +1329,12 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
         while not stop.is_set():
             item = inbox.get(0.05)
             if item is not None:
-                v.ingest(*item)
+                v.ingest(*item[:4])
                 for _ in range(256):            # drain what is there before the wall-clock work
                     item = inbox.get(0.0) if inbox.qsize() else None
                     if item is None:
                         break
-                    v.ingest(*item)
+                    v.ingest(*item[:4])
             if "meta" in meta_box and v.meta is None:
                 v.set_meta(meta_box["meta"])
             v.counts["dropped"] = inbox.dropped

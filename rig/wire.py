@@ -74,6 +74,27 @@ def file_descriptor_set(cls: type[Message]) -> bytes:
     return fds.SerializeToString()
 
 
+# A replayed message's place, in the zenoh attachment (the payload stays the log's bytes):
+# its number in the replay's order of its rig's messages and on its topic (1, 2, ...; a
+# message sent again keeps both). A recorder puts a replay's messages back in that order (replay.recorder.ReplayOrder).
+REPLAY_MARK = b"rig.replay/"
+
+
+def replay_mark(replay_id: str, order: int, number: int) -> bytes:
+    """The attachment of a replay's ``order``-th message of a rig, ``number``-th on its topic."""
+    return b"%s%s/%d/%d" % (REPLAY_MARK, replay_id.encode(), order, number)
+
+
+def replay_number(attachment: bytes | None) -> tuple[str, int, int] | None:
+    """(replay id, order, number) of a ``replay_mark``; None for none or anything else."""
+    if not attachment or not attachment.startswith(REPLAY_MARK):
+        return None
+    parts = attachment[len(REPLAY_MARK):].split(b"/")
+    if len(parts) != 3 or not parts[0] or not all(p.isdigit() and len(p) < 19 for p in parts[1:]):
+        return None
+    return parts[0].decode("ascii", "replace"), int(parts[1]), int(parts[2])
+
+
 DECODE_ERRORS = (DecodeError, RuntimeWarning, ValueError)   # what ``FromString`` raises on bad bytes
 
 

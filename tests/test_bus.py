@@ -57,6 +57,20 @@ def test_second_node_joins_the_first_and_a_plain_subscriber_decodes(two_sessions
     sub.undeclare()
 
 
+def test_inbox_items_carry_the_attachment_a_replay_puts_beside_the_payload(two_sessions):
+    a, b = two_sessions
+    inbox = bus.Inbox(a, "rig/t/**")
+    pub = bus.data_publisher(b, "rig/t/sensor/x", "rig.v1.SampleBlock")
+    assert bus.wait_for_subscribers(pub, 5.0)
+    payload = pb.SampleBlock(channel="x").SerializeToString()
+    pub.put(payload, attachment=wire.replay_mark("r", 3, 2))
+    pub.put(payload)
+    first, second = inbox.get(5.0), inbox.get(5.0)
+    assert first[2] == second[2] == payload                  # the payload is the log's bytes either way
+    assert wire.replay_number(first[4]) == ("r", 3, 2) and second[4] is None
+    inbox.close()
+
+
 def test_inbox_applies_back_pressure_instead_of_dropping(two_sessions):
     a, b = two_sessions
     inbox = bus.Inbox(a, "rig/t/**", maxsize=8)
@@ -77,8 +91,8 @@ def test_inbox_applies_back_pressure_instead_of_dropping(two_sessions):
     while len(seqs) < 300:
         item = inbox.get(5.0)
         assert item is not None, f"lost after {len(seqs)}"
-        key, schema, data, recv_ns = item
-        assert schema == "rig.v1.SampleBlock" and recv_ns > 0
+        key, schema, data, recv_ns, attachment = item
+        assert schema == "rig.v1.SampleBlock" and recv_ns > 0 and attachment is None
         seqs.append(pb.SampleBlock.FromString(data).sequence)
     th.join()
     assert seqs == list(range(300))
@@ -100,7 +114,7 @@ def test_inbox_batches_come_in_order_and_hold_the_publisher_back(two_sessions):
     while len(seqs) < 500:
         batch = inbox.get_batch(5.0, max_items=7)
         assert batch and len(batch) <= 7, f"lost after {len(seqs)}"
-        seqs += [pb.SampleBlock.FromString(d).sequence for _k, _s, d, _t in batch]
+        seqs += [pb.SampleBlock.FromString(d).sequence for _k, _s, d, _t, _a in batch]
     th.join()
     assert seqs == list(range(500))
     inbox.close()

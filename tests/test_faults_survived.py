@@ -604,7 +604,8 @@ def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, fr
         f"recorder:\n{err}\nreplay:\n{rp_log}{rp_out}"                   # the replay's side of a gap too
     assert "replay: cut off from the router at t = " in rp_log and "replay: going on after" in rp_log, rp_log
     print(f"\n{' '.join(replay_args) or '1x'}: {rp_out.strip()}\n"
-          + "\n".join(ln for ln in rp_log.splitlines() if "waiting" in ln or "going on" in ln))
+          + "\n".join(ln for ln in rp_log.splitlines() if "waiting" in ln or "going on" in ln)
+          + "\n" + "\n".join(ln for ln in err.splitlines() if "replayed messages" in ln or "did not send" in ln))
     return _in_file_order(out), rp_out, rp_log, err
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rig import bus
+from rig import bus, wire
 from rig import wire_pb2 as pb
 from rig.cli import main
 
@@ -98,10 +98,11 @@ def test_what_a_recorder_lacks_is_sent_again_from_the_first_message_it_lacks():
         return LogMessage(topic, "s", "protobuf", b"x" * 10, i, i, i)
 
     order = [msg(t, i) for i in range(4) for t in ("a", "b", "c")]      # a0 b0 c0 a1 b1 c1 ...
-    sent = Sent(max_bytes=10 * 8)                                       # the last 8 kept
+    sent = Sent("r", max_bytes=10 * 8)                                  # the last 8 kept
     for m in order:
         sent.add(m)
-    assert [m for m, _ in sent.kept] == order[4:] and sent.count == {"a": 4, "b": 4, "c": 4}
+    assert [m for m, _, _ in sent.kept] == order[4:] and sent.count == {"a": 4, "b": 4, "c": 4}
+    assert [wire.replay_number(a) for *_, a in sent.kept][:2] == [("r", 5, 2), ("r", 6, 2)]   # b1, c1
     every = lambda t: True                                             # noqa: E731
     # kept: b1 c1 a2 b2 c2 a3 b3 c3; it has all up to a2 (a0-a2, b0-b1, c0-c1): again from b2
     assert sent.lacking({"a": 3, "b": 2, "c": 2}, every) == (3, 0)
@@ -109,6 +110,128 @@ def test_what_a_recorder_lacks_is_sent_again_from_the_first_message_it_lacks():
     assert sent.lacking({"a": 1, "b": 1, "c": 1}, every) == (0, 1)        # a1 is no longer kept
     assert sent.lacking({"a": 2}, lambda t: t == "a") == (2, 0)           # it records only "a": from a2
     assert sent.short({"a": 4, "b": 3}, every) == 1 + 4 and sent.short({"a": 4}, lambda t: t == "a") == 0
+
+
+def _replayed(orders, topics=("rig/x/a", "rig/x/b", "rig/x/c")):
+    """Replay "r"'s messages of rig x by their order (1, 2, ...) over ``topics`` in turn, as
+    a recorder receives them: (order, number on its topic, Inbox item)."""
+    return [(g, (g - 1) // len(topics) + 1, (topics[(g - 1) % len(topics)], "s", b"x" * 10, g, None))
+            for g in orders]
+
+
+def _taken(order, orders, now=0.0) -> list[int]:
+    return [it[3] for g, n, item in _replayed(orders) for it in order.take("r", g, n, item, now)]
+
+
+def test_a_recorder_writes_a_replay_in_its_order_through_a_hole_and_drops_the_copies():
+    """A frozen router lost 4-6 and delivered 7-9 after them; the replay, told what the
+    recorder has (1-3: 7-9 wait, they are not counted), sends again from 4. Written: 1-12
+    once each, in order; 7-9's second copies dropped. Per topic the same."""
+    from replay.recorder import ReplayOrder
+
+    for by_rig in (True, False):
+        order = ReplayOrder(by_rig, hold_s=10.0)
+        assert _taken(order, [1, 2, 3, 7, 8, 9]) == [1, 2, 3] and order.waiting == 3
+        again = _taken(order, range(4, 13), now=1.0)
+        assert order.copies == 3 and order.waiting == 0 and order.given_up == 0 and order.due(now=100.0) == []
+        # the whole rig in the log's order; per topic, each topic's (a 4 7 10, b 5 8 11, ...)
+        assert again == (list(range(4, 13)) if by_rig else [4, 7, 5, 8, 6, 9, 10, 11, 12])
+
+
+def test_a_topic_without_a_hole_waits_for_its_rigs_others_so_the_file_keeps_the_log_order():
+    """Only 4 (topic a) lost: b's and c's 5-9 are in order on their topics, yet wait for
+    a's hole when the recorder takes the whole rig (the file keeps the log's order); one
+    that takes some topics orders each on its own. Another replay's messages never wait."""
+    from replay.recorder import ReplayOrder
+
+    whole, some = ReplayOrder(True, hold_s=10.0), ReplayOrder(False, hold_s=10.0)
+    assert _taken(whole, [1, 2, 3, 5, 6, 7, 8, 9]) == [1, 2, 3]
+    other = ("rig/x/a", "s", b"y", 0, None)
+    assert whole.take("q", 1, 1, other, now=0.0) == [other]
+    assert _taken(whole, [4]) == list(range(4, 10))
+    assert _taken(some, [1, 2, 3, 5, 6, 7, 8, 9]) == [1, 2, 3, 5, 6, 8, 9]    # a's 7 waits for its 4
+    assert _taken(some, [4]) == [4, 7]
+
+
+def test_a_hole_the_replay_never_fills_is_written_past_after_hold_s_and_nothing_is_lost():
+    """The replay never sends 4 again (it did not see this recorder at its start): after
+    ``hold_s`` what waited is written past the hole (counted), in order; a late 4 is a copy
+    now (dropped: it would land out of order); ``release_all`` at the end, and past
+    ``max_bytes``, the same."""
+    from replay.recorder import ReplayOrder
+
+    order = ReplayOrder(True, hold_s=2.0)
+    assert _taken(order, [1, 2, 3, 5, 6]) == [1, 2, 3]
+    assert order.due(now=1.9) == [] and order.waiting == 2
+    assert [it[3] for it in order.due(now=2.0)] == [5, 6] and order.given_up == 1
+    assert _taken(order, [4, 7], now=3.0) == [7] and order.copies == 1
+    small = ReplayOrder(True, hold_s=10.0, max_bytes=25)                  # three 10-byte payloads overflow
+    assert _taken(small, [1, 3, 5]) == [1] and _taken(small, [6]) == [3, 5, 6] and small.waiting == 0
+    rest = ReplayOrder(True)
+    assert _taken(rest, [1, 5]) == [1]
+    assert [it[3] for it in rest.release_all()] == [5] and rest.waiting == 0
+
+
+def test_a_recorder_given_a_replay_with_a_hole_counts_only_what_precedes_it_and_files_the_log(log, tmp_path):
+    """The bus end of ``ReplayOrder``: a replay's marked messages 1-20, then 31-40 (21-30
+    lost, as a frozen router does); asked, the recorder counts 1-20 only, so the replay
+    sends again from 21 (21-60, 31-40 a second time): the file holds 1-60 once each, in the
+    log's order, and the summary says 10 came twice."""
+    from replay.reader import LogFiles
+    from replay.replayer import Sent, received
+
+    with LogFiles(log) as lf:
+        msgs = [m for m in lf.messages() if m.encoding == "protobuf"][:60]
+    sent = Sent("t")
+    marks = [sent.add(m) for m in msgs]
+    ep, out = _free_endpoint(), tmp_path / "rec.mcap"
+    rec = _recorder(out, ep)
+    s = bus.open_session(endpoint=ep)
+    pubs = {}
+    try:
+        _wait_node(s, "rig/any/node/recorder")
+        for m in msgs:
+            pubs.setdefault(m.topic, bus.data_publisher(s, m.topic, m.schema))
+        assert all(bus.wait_for_subscribers(p, 10.0) for p in pubs.values())
+
+        def put(first, last):                                   # by the replay's order, 1-based
+            for m, mark in zip(msgs[first - 1:last], marks[first - 1:last]):
+                pubs[m.topic].put(m.data, attachment=mark)
+
+        def counts() -> dict[str, int]:
+            (answer,) = received(s, timeout_s=2.0).values()
+            return answer["received"]
+
+        put(1, 20)
+        put(31, 40)
+        prefix = {}
+        for m in msgs[:20]:
+            prefix[m.topic] = prefix.get(m.topic, 0) + 1
+        t_end = time.monotonic() + 10
+        while counts() != prefix and time.monotonic() < t_end:
+            time.sleep(0.1)
+        assert counts() == prefix                               # 31-40 wait, uncounted
+        put(21, 60)
+        whole = {t: sent.count[t] for t in sent.count}
+        while counts() != whole and time.monotonic() < t_end + 10:
+            time.sleep(0.1)
+        assert counts() == whole
+    finally:
+        for p in pubs.values():
+            p.undeclare()
+        s.close()
+        rec.send_signal(signal.SIGINT)
+        _, err = rec.communicate(timeout=30)
+    got, _ = _messages([out], log_time_order=False)
+    assert [(t, d) for t, d, _ in got] == [(m.topic, m.data) for m in msgs], err
+    assert "10 replayed messages that came twice dropped" in err and "0 missing by sequence" in err, err
+
+
+def test_a_replay_mark_reads_back_and_anything_else_is_none():
+    assert wire.replay_number(wire.replay_mark("ab12", 7, 3)) == ("ab12", 7, 3)
+    for junk in (None, b"", b"rig.replay/", b"rig.replay/x/1", b"rig.replay//1/2", b"rig.replay/x/1/-2",
+                 b"rig.replay/x/1/2/3", b"other/x/1/2", b"rig.replay/x/" + b"9" * 30 + b"/1"):
+        assert wire.replay_number(junk) is None, junk
 
 
 def test_max_replay_recorded_is_the_log_byte_for_byte_in_order(log, tmp_path):
@@ -372,7 +495,7 @@ def test_a_replay_waits_for_its_subscribers_to_come_back(log):
         if rp.poll() is None:
             rp.kill()
     assert rp.returncode == 0, err
-    ours = [d for k, _, d, _ in got if not (k.endswith("/status") and pb.RigStatus.FromString(d).node == "replay")]
+    ours = [d for k, _, d, *_ in got if not (k.endswith("/status") and pb.RigStatus.FromString(d).node == "replay")]
     orig, _ = _messages([log], log_time_order=True)
     assert len(ours) > len(orig) // 2 and ours == [d for _, d, _ in orig[-len(ours):]]   # the rest, whole
     assert "replay: no subscriber at t = " in err and "replay: going on after" in err, err
