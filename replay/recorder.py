@@ -120,17 +120,22 @@ class ReplayOrder:
         self._next: dict[tuple, int] = {}                 # stream → the number due next
         self._early: dict[tuple, dict[int, tuple]] = {}   # stream → number → item, after a hole
         self._since: dict[tuple, float] = {}              # stream → since when it waits for a hole
+        self._streams: dict[tuple, tuple] = {}            # (replay, topic) → its stream
         self._bytes = 0
 
-    def take(self, replay: str, order: int, number: int, item: tuple, now: float) -> list[tuple]:
+    def take(self, replay: bytes, order: int, number: int, item: tuple, now: float) -> list[tuple]:
         """``item`` (topic ``item[0]``, payload ``item[2]``), the replay's ``order``-th message
         of its rig and ``number``-th on its topic: what may be written now, in order."""
-        topic = item[0]
-        if self.by_rig:                           # rig/<id>/...: the replay's order of rig <id>
-            stream, n = (replay, topic.split("/")[1] if topic.startswith("rig/") else topic), order
-        else:
-            stream, n = (replay, topic), number
+        stream = self._streams.get((replay, item[0]))
+        if stream is None:                        # by rig: rig/<id>/... in the replay's order of rig <id>
+            topic = item[0]
+            rig = topic.split("/")[1] if self.by_rig and topic.startswith("rig/") else topic
+            stream = self._streams[(replay, topic)] = (replay, rig)
+        n = order if self.by_rig else number
         due = self._next.get(stream)
+        if due == n and stream not in self._early:    # the usual case: next in order, nothing waits
+            self._next[stream] = n + 1
+            return [item]
         early = self._early.get(stream, {})
         if due is None:                           # its first here: it starts the stream
             self._next[stream] = n + 1
@@ -266,13 +271,15 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
 
     def in_order(batch: list, now: float) -> list:
         """The batch with replayed messages put in their replay's order (some wait)."""
-        out = []
+        if all(item[4] is None for item in batch):      # live: nothing is a replay's
+            return batch
+        out, mark_of, take = [], wire.replay_number, order.take
         for item in batch:
-            mark = wire.replay_number(item[4])
+            mark = mark_of(item[4])
             if mark is None:
                 out.append(item)
             else:
-                out += order.take(*mark, item, now)
+                out += take(*mark, item, now)
         return out
 
     def take(batch: list) -> bool:

@@ -96,16 +96,19 @@ class Sent:
     same when it is sent again)."""
 
     def __init__(self, replay_id: str = "", max_bytes: int = RESEND_BYTES):
-        self.replay_id = replay_id
+        self.replay_id = replay_id.encode()
         self.count: dict[str, int] = {}
         self.order: dict[str | None, int] = {}     # per rig id (rig_id of the topic)
+        self._rig_of: dict[str, str | None] = {}
         self.kept: collections.deque[tuple[LogMessage, int, bytes]] = collections.deque()
         self.max_bytes, self._bytes = max_bytes, 0
 
     def add(self, m: LogMessage) -> bytes:
         """Count ``m`` in; its attachment."""
         n = self.count[m.topic] = self.count.get(m.topic, 0) + 1
-        rid = rig_id(m.topic)
+        rid = self._rig_of.get(m.topic, "")
+        if rid == "":
+            rid = self._rig_of[m.topic] = rig_id(m.topic)
         g = self.order[rid] = self.order.get(rid, 0) + 1
         mark = wire.replay_mark(self.replay_id, g, n)
         self.kept.append((m, n, mark))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import operator
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,23 +77,26 @@ def file_descriptor_set(cls: type[Message]) -> bytes:
 
 # A replayed message's place, in the zenoh attachment (the payload stays the log's bytes):
 # its number in the replay's order of its rig's messages and on its topic (1, 2, ...; a
-# message sent again keeps both). A recorder puts a replay's messages back in that order (replay.recorder.ReplayOrder).
+# message sent again keeps both). Layout: b"rig.replay/", the two numbers as unsigned
+# 64-bit little-endian, then the replay's id (bytes): fixed, so that reading one costs
+# a fraction of a microsecond at rig replay --max (~30 k messages a second). A recorder
+# puts a replay's messages back in that order (replay.recorder.ReplayOrder).
 REPLAY_MARK = b"rig.replay/"
+_REPLAY_NUMBERS = struct.Struct("<QQ")
+_REPLAY_ID_AT = len(REPLAY_MARK) + _REPLAY_NUMBERS.size
 
 
-def replay_mark(replay_id: str, order: int, number: int) -> bytes:
+def replay_mark(replay_id: bytes, order: int, number: int) -> bytes:
     """The attachment of a replay's ``order``-th message of a rig, ``number``-th on its topic."""
-    return b"%s%s/%d/%d" % (REPLAY_MARK, replay_id.encode(), order, number)
+    return REPLAY_MARK + _REPLAY_NUMBERS.pack(order, number) + replay_id
 
 
-def replay_number(attachment: bytes | None) -> tuple[str, int, int] | None:
+def replay_number(attachment: bytes | None) -> tuple[bytes, int, int] | None:
     """(replay id, order, number) of a ``replay_mark``; None for none or anything else."""
-    if not attachment or not attachment.startswith(REPLAY_MARK):
+    if not attachment or len(attachment) <= _REPLAY_ID_AT or not attachment.startswith(REPLAY_MARK):
         return None
-    parts = attachment[len(REPLAY_MARK):].split(b"/")
-    if len(parts) != 3 or not parts[0] or not all(p.isdigit() and len(p) < 19 for p in parts[1:]):
-        return None
-    return parts[0].decode("ascii", "replace"), int(parts[1]), int(parts[2])
+    order, number = _REPLAY_NUMBERS.unpack_from(attachment, len(REPLAY_MARK))
+    return attachment[_REPLAY_ID_AT:], order, number
 
 
 DECODE_ERRORS = (DecodeError, RuntimeWarning, ValueError)   # what ``FromString`` raises on bad bytes

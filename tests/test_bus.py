@@ -63,11 +63,11 @@ def test_inbox_items_carry_the_attachment_a_replay_puts_beside_the_payload(two_s
     pub = bus.data_publisher(b, "rig/t/sensor/x", "rig.v1.SampleBlock")
     assert bus.wait_for_subscribers(pub, 5.0)
     payload = pb.SampleBlock(channel="x").SerializeToString()
-    pub.put(payload, attachment=wire.replay_mark("r", 3, 2))
+    pub.put(payload, attachment=wire.replay_mark(b"r", 3, 2))
     pub.put(payload)
     first, second = inbox.get(5.0), inbox.get(5.0)
     assert first[2] == second[2] == payload                  # the payload is the log's bytes either way
-    assert wire.replay_number(first[4]) == ("r", 3, 2) and second[4] is None
+    assert wire.replay_number(first[4]) == (b"r", 3, 2) and second[4] is None
     inbox.close()
 
 

@@ -102,7 +102,7 @@ def test_what_a_recorder_lacks_is_sent_again_from_the_first_message_it_lacks():
     for m in order:
         sent.add(m)
     assert [m for m, _, _ in sent.kept] == order[4:] and sent.count == {"a": 4, "b": 4, "c": 4}
-    assert [wire.replay_number(a) for *_, a in sent.kept][:2] == [("r", 5, 2), ("r", 6, 2)]   # b1, c1
+    assert [wire.replay_number(a) for *_, a in sent.kept][:2] == [(b"r", 5, 2), (b"r", 6, 2)]   # b1, c1
     every = lambda t: True                                             # noqa: E731
     # kept: b1 c1 a2 b2 c2 a3 b3 c3; it has all up to a2 (a0-a2, b0-b1, c0-c1): again from b2
     assert sent.lacking({"a": 3, "b": 2, "c": 2}, every) == (3, 0)
@@ -120,7 +120,7 @@ def _replayed(orders, topics=("rig/x/a", "rig/x/b", "rig/x/c")):
 
 
 def _taken(order, orders, now=0.0) -> list[int]:
-    return [it[3] for g, n, item in _replayed(orders) for it in order.take("r", g, n, item, now)]
+    return [it[3] for g, n, item in _replayed(orders) for it in order.take(b"r", g, n, item, now)]
 
 
 def test_a_recorder_writes_a_replay_in_its_order_through_a_hole_and_drops_the_copies():
@@ -147,7 +147,7 @@ def test_a_topic_without_a_hole_waits_for_its_rigs_others_so_the_file_keeps_the_
     whole, some = ReplayOrder(True, hold_s=10.0), ReplayOrder(False, hold_s=10.0)
     assert _taken(whole, [1, 2, 3, 5, 6, 7, 8, 9]) == [1, 2, 3]
     other = ("rig/x/a", "s", b"y", 0, None)
-    assert whole.take("q", 1, 1, other, now=0.0) == [other]
+    assert whole.take(b"q", 1, 1, other, now=0.0) == [other]
     assert _taken(whole, [4]) == list(range(4, 10))
     assert _taken(some, [1, 2, 3, 5, 6, 7, 8, 9]) == [1, 2, 3, 5, 6, 8, 9]    # a's 7 waits for its 4
     assert _taken(some, [4]) == [4, 7]
@@ -228,9 +228,11 @@ def test_a_recorder_given_a_replay_with_a_hole_counts_only_what_precedes_it_and_
 
 
 def test_a_replay_mark_reads_back_and_anything_else_is_none():
-    assert wire.replay_number(wire.replay_mark("ab12", 7, 3)) == ("ab12", 7, 3)
-    for junk in (None, b"", b"rig.replay/", b"rig.replay/x/1", b"rig.replay//1/2", b"rig.replay/x/1/-2",
-                 b"rig.replay/x/1/2/3", b"other/x/1/2", b"rig.replay/x/" + b"9" * 30 + b"/1"):
+    assert wire.replay_number(wire.replay_mark(b"ab12", 7, 3)) == (b"ab12", 7, 3)
+    assert wire.replay_number(wire.replay_mark(b"x", 2**64 - 1, 0)) == (b"x", 2**64 - 1, 0)
+    numbers = wire.replay_mark(b"", 7, 3)                                # no replay id
+    for junk in (None, b"", b"rig.replay/", numbers, numbers[:-3] + b"abc", b"other/" + numbers[6:] + b"id",
+                 b"x" * 40):
         assert wire.replay_number(junk) is None, junk
 
 
