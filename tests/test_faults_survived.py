@@ -2,6 +2,7 @@
 the zenoh router restarted or frozen under rig and recorder."""
 
 import errno
+import math
 import os
 import re
 import signal
@@ -178,7 +179,14 @@ class _Lines:
 
     def __init__(self, stream):
         self.lines: list[str] = []
-        self._th = threading.Thread(target=lambda: self.lines.extend(iter(stream.readline, "")), daemon=True)
+        self.times: list[float] = []               # when each line came (monotonic s)
+
+        def read():
+            for ln in iter(stream.readline, ""):
+                self.times.append(time.monotonic())
+                self.lines.append(ln)
+
+        self._th = threading.Thread(target=read, daemon=True)
         self._th.start()
 
     def wait_for(self, text: str, timeout_s: float) -> bool:
@@ -193,6 +201,11 @@ class _Lines:
     def text(self) -> str:
         self._th.join(10.0)
         return "".join(self.lines)
+
+    def timed(self, t0: float) -> str:
+        """The lines, each after when it came (s since ``t0``): a failure's timeline."""
+        self._th.join(10.0)
+        return "".join(f"{t - t0:7.2f} {ln}" for t, ln in zip(self.times, self.lines))
 
 
 def _router(cfg: Path, port: int) -> subprocess.Popen:
@@ -548,6 +561,11 @@ def log3(tmp_path_factory) -> Path:
     return p
 
 
+def _when(timed: str, text: str) -> float:
+    """When the first line holding ``text`` came, in a ``_Lines.timed`` log (-inf if never)."""
+    return next((float(ln.split(None, 1)[0]) for ln in timed.splitlines() if text in ln), -math.inf)
+
+
 def _in_file_order(path: Path) -> list[tuple[str, bytes]]:
     with open(path, "rb") as f:
         return [(c.topic, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
@@ -585,6 +603,7 @@ def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, fr
         if freeze_recorder:
             recorder.send_signal(signal.SIGSTOP)
         bus.put(s, "rig/virtual/control/replay", "resume")
+        t_resume = time.monotonic()
         time.sleep(1.0)
         _router_outage(procs, outage, router_cfg, port)
         recorder.send_signal(signal.SIGCONT)
@@ -598,7 +617,8 @@ def _replay_through_an_outage(tmp_path, log: Path, *replay_args, outage: str, fr
                 p.send_signal(signal.SIGCONT)
                 p.kill()
                 p.wait()
-    err, rp_log, rp_out = rec_err.text(), rp_err.text(), rp_stdout.text()
+    # the nodes' lines timed from the resume (the outage begins 1 s after it)
+    err, rp_log, rp_out = rec_err.timed(t_resume), rp_err.timed(t_resume), rp_stdout.text()
     assert rp.returncode == 0 and recorder.returncode == 0, rp_log + err
     assert "finished: publishers finished" in err and "0 missing by sequence" in err, \
         f"recorder:\n{err}\nreplay:\n{rp_log}{rp_out}"                   # the replay's side of a gap too
@@ -616,12 +636,16 @@ def test_a_replay_waits_out_a_router_outage_and_the_recording_is_the_log(log3, t
     replay waits for the router (and for its subscriber), asks the recorder what it has
     and sends again what it lacks: the file holds every message of the log, byte for
     byte, in order, none twice."""
-    got, rp_out, rp_log, _ = _replay_through_an_outage(tmp_path, log3, outage=outage)
+    got, rp_out, rp_log, rec_log = _replay_through_an_outage(tmp_path, log3, outage=outage)
     with open(log3, "rb") as f:
         orig = [(c.topic, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
     assert got == orig
     waited = float(re.search(r"waited ([\d.]+) s \(1x\)", rp_out)[1])
-    assert 1.0 < waited < 5.0, rp_out                                  # the outage, said at the end
+    # it waited the outage out (said at the end), and once it and the recorder were back on
+    # the router (a frozen router's clients may take seconds more) it went on within 1 s
+    timeline = f"{rp_out}\nreplay:\n{rp_log}\nrecorder:\n{rec_log}"
+    back = max(_when(rp_log, "replay: back on the router"), _when(rec_log, "record: back on the router"))
+    assert waited > 1.0 and _when(rp_log, "replay: going on after") - back < 1.0, timeline
 
 
 def test_a_max_replay_sends_again_what_a_router_restart_destroyed_in_flight(log3, tmp_path):
