@@ -334,9 +334,14 @@ def test_rate_scales_the_timing(log, tmp_path):
     got, _ = _messages(files, log_time_order=False)
     floor_p99 = floor.p99_ms(got)
     assert [d for _, d, _ in got] == [d for _, d, _ in window]
-    span = (got[-1][2] - got[0][2]) / 1e9
-    _floor_skip(floor_p99, f"the ×4 replay lasted {span:.3f} s for {(window[-1][2] - window[0][2]) / 4e9:.3f} s")
-    assert span == pytest.approx((window[-1][2] - window[0][2]) / 4e9, abs=0.01)
+    # the arrival times against the log's: a line of slope 1/4. Fitted over every message, so
+    # that one late instant (the stall of the 1x test, once the first message 30 ms late in
+    # a fresh clone, with the floor quiet) does not decide it, while a wrong rate would
+    log_s = (np.array([w[2] for w in window], float) - window[0][2]) / 1e9
+    got_s = (np.array([g[2] for g in got], float) - got[0][2]) / 1e9
+    slope = float(np.polyfit(log_s, got_s, 1)[0])
+    _floor_skip(floor_p99, f"the ×4 replay's arrival times against the log's: slope {slope:.4f} (1/4 = 0.25)")
+    assert slope == pytest.approx(1 / 4, rel=0.02), (slope, got_s[-1], log_s[-1] / 4)
 
 
 def test_topics_filter_and_loop(log, tmp_path):
