@@ -8,11 +8,18 @@ virtual machine (CPU steal, other jobs) a plain sleeping loop can wake tens of m
 until each due time (a sleep, then a short spin, as ``replay.replayer`` waits) and
 writes it to a pipe; another, blocked on the pipe, notes when it arrives. Both clocks are
 ``CLOCK_MONOTONIC``, shared by the processes of one machine.
+
+``ZenohFloor`` is the library's floor: the same schedule and payload sizes put with plain
+zenoh (peer to peer on loopback, reliable, BLOCK, express: the 1× replay's QoS) from one
+process to a subscriber in another, with none of our code. On this 2-core VM it was
+tens of ms off at p99 at times (puts blocking up to ~50 ms), which no replay built on
+zenoh can beat.
 """
 
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -76,6 +83,86 @@ class Floor:
         self._sleeper.wait(timeout_s)
         d = json.loads(out)
         return np.array(d["woke"]), np.array(d["got"]), np.array(d["at_ns"], np.int64)
+
+
+_ZPUB = r"""
+import json, struct, sys, time, zenoh
+ep, spin, lead = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+sched = json.loads(sys.stdin.read())
+c = zenoh.Config()
+for k, v in (("mode", '"peer"'), ("scouting/multicast/enabled", "false"),
+             ("transport/shared_memory/enabled", "false"), ("listen/endpoints", json.dumps([ep]))):
+    c.insert_json5(k, v)
+s = zenoh.open(c)
+pub = s.declare_publisher("floor/x", congestion_control=zenoh.CongestionControl.BLOCK,
+                          reliability=zenoh.Reliability.RELIABLE, express=True)
+t_end = time.monotonic() + 20
+while not pub.matching_status.matching and time.monotonic() < t_end:
+    time.sleep(0.01)
+t0 = time.monotonic() + lead
+for i, (off, size) in enumerate(sched):
+    due = t0 + off
+    now = time.monotonic()
+    if due - now > spin:
+        time.sleep(due - now - spin)
+    while time.monotonic() < due:
+        pass
+    pub.put(struct.pack("<qd", i, due) + bytes(max(0, size - 16)))
+time.sleep(0.5)
+s.close()
+"""
+
+_ZSUB = r"""
+import json, struct, sys, threading, time, zenoh
+ep, n = sys.argv[1], int(sys.argv[2])
+c = zenoh.Config()
+for k, v in (("mode", '"peer"'), ("scouting/multicast/enabled", "false"),
+             ("transport/shared_memory/enabled", "false"), ("connect/endpoints", json.dumps([ep])),
+             ("listen/endpoints", '["tcp/127.0.0.1:0"]')):
+    c.insert_json5(k, v)
+s = zenoh.open(c)
+late = [None] * n
+done = threading.Event()
+count = [0]
+def on(smp):
+    t = time.monotonic()
+    i, due = struct.unpack_from("<qd", smp.payload.to_bytes())
+    late[i] = t - due
+    count[0] += 1
+    if count[0] >= n:
+        done.set()
+sub = s.declare_subscriber("floor/x", on)
+print("ready", flush=True)
+done.wait(float(sys.argv[3]))
+print(json.dumps(late), flush=True)
+s.close()
+"""
+
+
+class ZenohFloor:
+    """Plain zenoh over this schedule: a message of ``sizes[i]`` bytes put at each of
+    ``offsets_s`` (s, ascending; the first ``lead_s`` after both processes are up).
+    ``result()`` waits for the end: how late each reached the subscriber (s, NaN if lost)."""
+
+    def __init__(self, offsets_s: Sequence[float], sizes: Sequence[int], *, lead_s: float = 0.3):
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            ep = f"tcp/127.0.0.1:{sk.getsockname()[1]}"
+        self.offsets = np.asarray(offsets_s, float)
+        self._n = len(self.offsets)
+        wait_s = float(self.offsets[-1]) + lead_s + 30.0 if self._n else 30.0
+        self._pub = subprocess.Popen([sys.executable, "-c", _ZPUB, ep, str(SPIN_S), str(lead_s)],
+                                     stdin=subprocess.PIPE, text=True)
+        self._sub = subprocess.Popen([sys.executable, "-c", _ZSUB, ep, str(self._n), str(wait_s)],
+                                     stdout=subprocess.PIPE, text=True)
+        self._sub.stdout.readline()                       # "ready": subscribed
+        self._pub.stdin.write(json.dumps([[float(o), int(z)] for o, z in zip(self.offsets, sizes)]))
+        self._pub.stdin.close()
+
+    def result(self, timeout_s: float = 120.0) -> np.ndarray:
+        out, _ = self._sub.communicate(timeout=timeout_s)
+        self._pub.wait(timeout_s)
+        return np.array([np.nan if x is None else x for x in json.loads(out.splitlines()[-1])], float)
 
 
 def jitter_ms(late_s: np.ndarray) -> np.ndarray:

@@ -290,11 +290,34 @@ class _FloorAlongside:
         return float(np.percentile(jitter_ms(np.repeat(late, w)), 99))
 
 
+def _zenoh_floor_p99(msgs) -> float:
+    """p99 timing error (ms, about the median) of plain zenoh putting messages of the
+    log's sizes at the log's times to a subscriber in another process (``ZenohFloor``);
+    a lost message counts as infinitely late."""
+    from replay.timing import ZenohFloor, jitter_ms
+
+    t0 = msgs[0][2]
+    late = ZenohFloor([(m[2] - t0) / 1e9 for m in msgs], [len(m[1]) for m in msgs]).result()
+    lost = np.isnan(late)
+    return float(np.percentile(np.append(jitter_ms(late[~lost]), np.full(lost.sum(), np.inf)), 99))
+
+
 def _floor_skip(floor_p99: float, what: str) -> None:
     if floor_p99 >= TIMING_TARGET_MS:
         pytest.skip(f"this machine's own floor is above the {TIMING_TARGET_MS:g} ms target: a plain process "
                     f"sleeping to the log's times and handing each to another through a pipe was "
                     f"{floor_p99:.1f} ms off at p99 (measured alongside); {what} (bytes and order checked)")
+
+
+def test_plain_zenohs_floor_puts_each_message_at_its_time_and_loses_none():
+    """The floor the 1x test falls back on: every message arrives, none before its due
+    time (the publisher waits for it), and the arrivals follow the schedule."""
+    from replay.timing import ZenohFloor
+
+    offsets = np.repeat(np.arange(20) * 0.02, 3)                 # 3 messages every 20 ms
+    late = ZenohFloor(offsets, [100, 2400, 20_000] * 20).result()
+    assert late.shape == (60,) and not np.isnan(late).any()
+    assert (late >= 0).all() and np.median(late) < 0.05, late
 
 
 def test_one_x_keeps_the_original_timing(log, tmp_path):
@@ -318,11 +341,16 @@ def test_one_x_keeps_the_original_timing(log, tmp_path):
                            f"span {wall:.3f} s of {(orig[-1][2] - orig[0][2]) / 1e9:.3f} s")
     assert wall == pytest.approx((orig[-1][2] - orig[0][2]) / 1e9, abs=0.02)
     if p99 >= TIMING_TARGET_MS:
-        # known and open (issue 6): about once a second one instant's blocks reach the
-        # recorder 15-60 ms late, every channel together, with this machine's floor quiet
-        # (measured 3 of 4 runs); reported as an expected failure with the figures until found
-        pytest.xfail(f"timing error p99 {p99:.2f} ms, max {err.max():.2f} ms (this machine's floor p99 "
-                     f"{floor_p99:.2f} ms): the replay-to-recorder stall not found yet")
+        # about once a second one instant's blocks reach the recorder 15-60 ms late, every
+        # channel together, with the pipe floor quiet; traced to zenoh's put blocking for
+        # that long. Plain zenoh on the same schedule, right after, says whether the library
+        # itself can keep 5 ms here: if not, no replay on it can, and the timing is skipped
+        zf = _zenoh_floor_p99(orig)
+        what = (f"replay timing error p99 {p99:.1f} ms, max {err.max():.1f} ms; plain zenoh on the "
+                f"log's schedule and sizes, right after, p99 {zf:.1f} ms")
+        if zf >= TIMING_TARGET_MS:
+            pytest.skip(f"zenoh's own floor on this machine is above the {TIMING_TARGET_MS:g} ms target: {what}")
+        pytest.xfail(f"{what}: the replay is off where plain zenoh is not (issue 6)")
 
 
 def test_rate_scales_the_timing(log, tmp_path):
