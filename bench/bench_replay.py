@@ -21,7 +21,9 @@ sine plus noise in the counts, ``--seconds`` long (default 600).
   in the recorded file against its log time, about the median (a constant latency is not
   an error), p50 and p99 (the issue: p99 < 5 ms). Alongside, in the same run, this
   machine's own floor (``replay.timing.Floor``: a plain process sleeping to the same
-  times and handing each to another through a pipe), over the same wall-clock window.
+  times and handing each to another through a pipe), over the same wall-clock window;
+  and right after, the library's floor (``replay.timing.ZenohFloor``: plain zenoh putting
+  the same sizes at the same times to a subscriber in another process).
 - load: ``replay.reader.load_log`` (arrays per channel, engineering units) against a plain
   mcap loop that decodes every SampleBlock with protobuf and concatenates counts per channel.
 
@@ -293,11 +295,11 @@ def spread(xs: list[float]) -> str:
     return f"{min(xs):.0f}" if len(xs) == 1 else f"{min(xs):.0f}–{max(xs):.0f}"
 
 
-def one_x(path: Path, tmp: Path, seconds: float) -> tuple[float, float, float, float, int]:
+def one_x(path: Path, tmp: Path, seconds: float) -> tuple[float, float, float, float, float, float, int]:
     """1× replay of the log's first ``seconds`` into rig record. Returns (error p50, p99,
-    floor p50, p99 in ms, messages)."""
+    pipe floor p50, p99, plain-zenoh floor p50, p99 in ms, messages)."""
     from replay.reader import LogFiles
-    from replay.timing import Floor, jitter_ms
+    from replay.timing import Floor, ZenohFloor, jitter_ms
     from rig import bus
 
     with LogFiles(path) as lf:
@@ -327,8 +329,12 @@ def one_x(path: Path, tmp: Path, seconds: float) -> tuple[float, float, float, f
     w = np.tile(weight, passes)
     inside = (at_ns >= got[0].log_ns) & (at_ns <= got[-1].log_ns)
     f = jitter_ms(np.repeat(late[inside], w[inside]))
+    # the library's floor, right after: plain zenoh putting the same sizes at the same times
+    zl = ZenohFloor([(m.log_ns - t0) / 1e9 for m in orig], [len(m.data) for m in orig]).result()
+    z = np.append(jitter_ms(zl[~np.isnan(zl)]), np.full(int(np.isnan(zl).sum()), np.inf))
     return (float(np.percentile(err, 50)), float(np.percentile(err, 99)),
-            float(np.percentile(f, 50)), float(np.percentile(f, 99)), len(got))
+            float(np.percentile(f, 50)), float(np.percentile(f, 99)),
+            float(np.percentile(z, 50)), float(np.percentile(z, 99)), len(got))
 
 
 def plain_load(path: Path) -> tuple[float, int]:
@@ -426,15 +432,17 @@ def main() -> None:
             print(f"1× timing: the first {args.timing_s:g} s of the log, rig replay → rig record; {load()}")
             rows = []
             for k in range(args.timing_rounds):
-                e50, e99, f50, f99, nmsg = one_x(path, tmp, args.timing_s)
-                rows.append((e50, e99, f50, f99))
+                e50, e99, f50, f99, z50, z99, nmsg = one_x(path, tmp, args.timing_s)
+                rows.append((e50, e99, f50, f99, z50, z99))
                 print(f"  round {k + 1}: error p50 {e50:.2f} ms, p99 {e99:.2f} ms ({nmsg} messages); "
-                      f"this machine's floor alongside p50 {f50:.2f} ms, p99 {f99:.2f} ms; {load()}")
+                      f"this machine's floor alongside p50 {f50:.2f} ms, p99 {f99:.2f} ms; plain zenoh "
+                      f"right after p50 {z50:.2f} ms, p99 {z99:.2f} ms; {load()}")
             a = np.array(rows)
-            ok = a[:, 3] < 5.0
-            print(f"  error p99 {a[:, 1].min():.1f}–{a[:, 1].max():.1f} ms over {len(a)} rounds; in the "
-                  f"{ok.sum()} round(s) whose floor p99 was under 5 ms: "
-                  + (f"error p99 {a[ok, 1].min():.1f}–{a[ok, 1].max():.1f} ms" if ok.any() else "none"))
+            ok = (a[:, 3] < 5.0) & (a[:, 5] < 5.0)
+            print(f"  error p99 {a[:, 1].min():.1f}–{a[:, 1].max():.1f} ms over {len(a)} rounds, plain zenoh "
+                  f"p99 {a[:, 5].min():.1f}–{a[:, 5].max():.1f} ms (ratio {np.min(a[:, 1] / a[:, 5]):.2f}–"
+                  f"{np.max(a[:, 1] / a[:, 5]):.2f}); in the {ok.sum()} round(s) whose floors were both under "
+                  f"5 ms: " + (f"error p99 {a[ok, 1].min():.1f}–{a[ok, 1].max():.1f} ms" if ok.any() else "none"))
 
 if __name__ == "__main__":
     main()

@@ -325,7 +325,8 @@ def test_one_x_keeps_the_original_timing(log, tmp_path):
     the median: a constant latency is not a timing error), and the run lasts as long as
     the log — judged whenever this machine itself can wake a process and hand something
     to another within that. Only when its floor, measured alongside, is above the target
-    is the timing skipped, and the reason says so."""
+    is the timing skipped, and the reason says so; and when the replay misses where plain
+    zenoh on the same schedule does not, it fails."""
     from replay.timing import jitter_ms
 
     orig, _ = _messages([log], log_time_order=True)
@@ -341,16 +342,15 @@ def test_one_x_keeps_the_original_timing(log, tmp_path):
                            f"span {wall:.3f} s of {(orig[-1][2] - orig[0][2]) / 1e9:.3f} s")
     assert wall == pytest.approx((orig[-1][2] - orig[0][2]) / 1e9, abs=0.02)
     if p99 >= TIMING_TARGET_MS:
-        # about once a second one instant's blocks reach the recorder 15-60 ms late, every
-        # channel together, with the pipe floor quiet; traced to zenoh's put blocking for
-        # that long. Plain zenoh on the same schedule, right after, says whether the library
-        # itself can keep 5 ms here: if not, no replay on it can, and the timing is skipped
+        # on some days zenoh's put itself blocked 8-50 ms here with the pipe floor quiet.
+        # Plain zenoh on the same schedule, right after, says whether the library can keep
+        # 5 ms on this machine now: if not, no replay on it can, and the timing is skipped
         zf = _zenoh_floor_p99(orig)
         what = (f"replay timing error p99 {p99:.1f} ms, max {err.max():.1f} ms; plain zenoh on the "
                 f"log's schedule and sizes, right after, p99 {zf:.1f} ms")
         if zf >= TIMING_TARGET_MS:
             pytest.skip(f"zenoh's own floor on this machine is above the {TIMING_TARGET_MS:g} ms target: {what}")
-        pytest.xfail(f"{what}: the replay is off where plain zenoh is not (issue 6)")
+        pytest.fail(f"{what}: the replay is off where plain zenoh is not")
 
 
 def test_rate_scales_the_timing(log, tmp_path):
