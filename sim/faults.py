@@ -260,11 +260,14 @@ class Rub(Fault):
     two nearest nodes), so the stator is excited too. ``stiffness_n_m`` k (local radial
     stiffness of the casing and seal, 10⁶–10⁷ N/m), ``friction`` μ (0.1–0.3 steel on
     steel, dry), ``damping_n_s_m`` d. The drag torque is taken by the drive (the speed is
-    prescribed). Partial rub clips the orbit once per turn: harmonics of 1X, and
-    sub-harmonics where the rub stiffens a mode near a fraction of speed (measured with the
-    defaults on Disk 2: at 7800 rpm, twice the first forward mode there (65 Hz), a ½X line
-    larger than 1X; at 6000–7000 rpm a sub-synchronous line at the first mode, 63–71 Hz,
-    not locked to ½X).
+    prescribed). Partial rub clips the orbit once per turn: harmonics of 1X, ½X, and a
+    sub-synchronous whirl on a forward mode stiffened by the seal (measured with the
+    defaults on Disk 2 at 6400–6800 rpm: in contact 46–69 % of the time, 2X 0.002–0.016 →
+    1.2–2.5 µm, a whirl at 64, 91–101 Hz, 0.1–0.2× 1X; which mode is multistable, changing
+    with the settle time). At 7800 rpm the same rub spreads round the seal and its
+    friction feeds a backward whirl (260–320 Hz) that grows without bound (4 of 6 runs
+    over ±50 rpm and two settle times; which ones, a numpy release's rounding decides): the
+    simulation stops with ``sim.simulate.Diverged``.
 
     The seal's centre sits ``offset_m`` from the disk's rest position toward
     ``offset_angle_deg`` (a distorted casing, a thermal bow): the rub is partial, once per

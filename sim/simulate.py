@@ -6,6 +6,7 @@ profile (piecewise-linear rpm in time) and returns a ``Result``. Pure numerics: 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -18,6 +19,15 @@ from .model import STATIONS, Model, build_model, station_matrix
 from .reduction import Reduced, craig_bampton, identity
 
 RPM = 2 * np.pi / 60.0
+# A station this far from its rest position has left the physics: our clearances are tens
+# of µm to 0.2 mm and the orbits they allow are well under 1 mm. A model that gets there is
+# unstable (a rub's friction feeding backward whirl, which a penalty contact does not bound)
+DIVERGED_M = 0.01
+
+
+class Diverged(ValueError):
+    """The integration left any physical bound (``DIVERGED_M``); the message says where and
+    when, and starts with ``input:``: it is the configuration and its faults that did it."""
 
 
 @dataclass
@@ -274,6 +284,7 @@ class Simulator:
         if progress is not None:
             progress(1.0)
         stats += out["r"][4]
+        self.check_bounded(out["r"][5], float(profile.t[-1]))
         wall = time.perf_counter() - t_wall
         t = profile.t[0] + (np.arange(out["r"][0].shape[0]) + 1) * h * decim
         events = ev_t[:min(int(out["r"][4][0]), max_events)] - settle + profile.t[0]
@@ -282,6 +293,17 @@ class Simulator:
             "factorisations": int(stats[2]), "split_steps": int(stats[3]), "rub_steps": int(stats[4]),
             "steps": n_run + n_settle, "wall_s": wall, "reduced_dofs": self.red.n,
             "cutoff_hz": self.red.cutoff_hz})
+
+    def check_bounded(self, q: np.ndarray, t_s: float) -> None:
+        """Raise ``Diverged`` if a station of the reduced state ``q`` is more than
+        ``DIVERGED_M`` from its static position (or not finite) at profile time ``t_s``."""
+        d = self.red.T @ (np.asarray(q, float) - self.q_static)
+        far = {nm: math.hypot(d[int(iy)], d[int(iz)]) for nm, (iy, iz) in self.model.stations.items()}
+        nm, r = max(far.items(), key=lambda kv: kv[1] if math.isfinite(kv[1]) else math.inf)
+        if not (math.isfinite(r) and r <= DIVERGED_M):
+            raise Diverged(f"input: the simulation diverged at t = {t_s:.3f} s: {nm} is {r * 1e3:.3g} mm from "
+                           f"its rest position (limit {DIVERGED_M * 1e3:g} mm); the model is unstable with this "
+                           f"configuration and faults (a rub's friction, say: lower it or raise its damping)")
 
     def stream(self, profile: Profile, *, block: int, fs: float | None = None,
                method: str | None = None, settle: float = 0.0, omega_tol: float = 0.05,
@@ -316,6 +338,7 @@ class Simulator:
             kp = None if faults is None else faults(t_start + k0 * h)
             r = call(n, settle, q, v, 1, np.zeros(0, np.int64), ev_t, omega_tol, resume, kp=kp)
             q, v = r[5], r[6]
+            self.check_bounded(q, t_start + (k0 + n) * h)
             st = r[4]
             t = profile.t[0] + (k0 + np.arange(n) + 1) * h
             events = ev_t[:min(int(st[0]), max_events)] - settle + profile.t[0]

@@ -69,26 +69,75 @@ def test_misalignment_raises_2x():
         assert b2 > 0.2 * b1                      # and is of the order of 1X
 
 
-def test_rub_gives_harmonics_and_a_half_order_subharmonic():
-    """7800 rpm, twice the first forward mode at that speed (65 Hz, stiffened by Disk 2's
-    gyroscopic moment): the partial rub of Disk 2 on an offset seal clips the orbit once per
-    turn (2X, 3X) and locks a ½X subharmonic."""
-    rpm = 7800.0
+def _forward_bands_hz(rpm: float, station: str, k_contact: float) -> list[tuple[float, float]]:
+    """Each forward rotor mode's frequency at ``rpm`` from free (no contact) to the seal in
+    full contact at ``station`` (``k_contact`` on both of its translations): where a rub
+    that touches part of the time can make the rotor whirl."""
+    from sim import modal
+
+    m0 = Simulator(load_config(sets=QUIET)).model
+    iy, iz = (int(i) for i in m0.stations[station])
+    freqs = []
+    for k in (0.0, k_contact):
+        m = copy.copy(m0)
+        m.K_crb_linear = m0.K_crb_linear.copy()
+        m.K_crb_linear[iy, iy] += k
+        m.K_crb_linear[iz, iz] += k
+        md = modal.modes(m, rpm, fmax_hz=400.0)
+        freqs.append([f for f, w in zip(md.frequencies_hz, md.whirl) if w == "F"][:3])
+    return [(float(lo), float(hi)) for lo, hi in zip(*freqs)]
+
+
+@pytest.mark.parametrize("rpm", [6400.0, 6800.0])
+def test_rub_gives_harmonics_and_sub_synchronous_whirl(rpm):
+    """6400 and 6800 rpm (the rub scenario's speeds, about twice the first critical): the
+    partial rub of Disk 2 on an offset seal clips the orbit once per turn (2X, 3X and a ½X
+    line, none of them in the healthy rig) and throws the rotor into a sub-synchronous whirl
+    on a forward mode stiffened by the seal; the orbit stays bounded. Which mode is not
+    robust (the motion is multistable: 64, 92 or 101 Hz with the settle time), so the test
+    asks for the band of either of the first two."""
     fr = rpm / 60.0
     healthy = _run([], rpm, duration=1.5)
-    rub = _run([F.Rub(station="disk2")], rpm, duration=1.5)
+    rub_fault = F.Rub(station="disk2")
+    rub = _run([rub_fault], rpm, duration=1.5)
     frac = rub["rub_steps"] / rub["n"]
     assert 0.05 < frac < 0.95                      # a partial rub
     x0, x1 = healthy["disk2_y"][-25600:], rub["disk2_y"][-25600:]
+    early, late = np.ptp(rub["disk2_y"][:12800]), np.ptp(x1[-12800:])
+    assert late < 3 * early and late < 2e-4, (early, late)     # bounded: no whip
     for k in (2, 3, 0.5):
         print(f"{k}X: {_amp(x0, k * fr) * 1e6:.4f} → {_amp(x1, k * fr) * 1e6:.4f} µm")
         assert _amp(x1, k * fr) > 10 * _amp(x0, k * fr) + 1e-9
-    assert _amp(x1, 0.5 * fr) > 0.03 * _amp(x1, fr)
     f, a1 = _spectrum(x1)
     sub = (f > 5.0) & (f < fr - 3.0)
-    print(f"largest sub-synchronous line {f[sub][np.argmax(a1[sub])]:.1f} Hz (½X = {fr / 2:.1f} Hz), "
-          f"rub {100 * frac:.0f} % of the time")
-    assert f[sub][np.argmax(a1[sub])] == pytest.approx(fr / 2, abs=1.0)
+    f_sub, a_sub = f[sub][np.argmax(a1[sub])], a1[sub].max()
+    a_sub_healthy = _spectrum(x0)[1][sub].max()
+    bands = _forward_bands_hz(rpm, "disk2", rub_fault.stiffness_n_m)
+    print(f"largest sub-synchronous line {f_sub:.1f} Hz, {a_sub / _amp(x1, fr):.2f}× 1X "
+          f"({a_sub / a_sub_healthy:.0f}× the healthy rig's largest); forward modes "
+          f"free → in full contact {[(round(lo, 1), round(hi, 1)) for lo, hi in bands]} Hz; "
+          f"rub {100 * frac:.0f} % of the time; p-p {early * 1e6:.0f} → {late * 1e6:.0f} µm")
+    assert a_sub > 10 * a_sub_healthy
+    assert any(lo - 1.0 <= f_sub <= hi + 1.0 for lo, hi in bands[:2]), (f_sub, bands)
+
+
+def test_a_rub_that_whips_is_refused_saying_where_and_when(tmp_path, capsys):
+    """Above a few per cent of friction in full contact the rub feeds a backward whirl that
+    a penalty contact does not bound (dry whip): the run stops with one line, exit 2, and
+    no file, rather than write metres of displacement."""
+    from rig.cli import main
+    from sim.simulate import Diverged
+
+    with pytest.raises(Diverged, match=r"diverged at t = [0-9.]+ s: (disk1|disk2|support\d|frame3) is"):
+        _run([F.Rub(station="disk2", friction=0.3)], 7800.0, duration=1.0)
+    sc = tmp_path / "whip.toml"
+    sc.write_text('[profile]\nrpm = 7800.0\nduration_s = 1.0\n[config]\n"bearing3.clearance" = 0.0\n'
+                  '[[fault]]\ntype = "rub"\nstation = "disk2"\nfriction = 0.3\n')
+    out = tmp_path / "whip.npz"
+    assert main(["simulate", "--scenario", str(sc), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("rig: error: the simulation diverged") and "Traceback" not in "".join(err)
+    assert not out.exists()
 
 
 def test_frame_crack_lowers_f_m():
