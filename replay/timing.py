@@ -28,19 +28,26 @@ import numpy as np
 
 SPIN_S = 0.001
 
-_SLEEPER = r"""
-import os, struct, sys, time
+# how both sending processes wait for a due time: a sleep, then a short spin
+_WAIT_UNTIL = r"""
+import time
+def wait_until(due, spin):
+    now = time.monotonic()
+    if due - now > spin:
+        time.sleep(due - now - spin)
+    while time.monotonic() < due:
+        pass
+"""
+
+_SLEEPER = _WAIT_UNTIL + r"""
+import os, struct, sys
 offsets = [float(x) for x in sys.stdin.read().split()]
 spin = float(sys.argv[1])
 out = os.fdopen(1, "wb", buffering=0)
 t0 = time.monotonic() + float(sys.argv[2])
 for off in offsets:
     due = t0 + off
-    now = time.monotonic()
-    if due - now > spin:
-        time.sleep(due - now - spin)
-    while time.monotonic() < due:
-        pass
+    wait_until(due, spin)
     out.write(struct.pack("<dd", due, time.monotonic()))
 """
 
@@ -85,8 +92,8 @@ class Floor:
         return np.array(d["woke"]), np.array(d["got"]), np.array(d["at_ns"], np.int64)
 
 
-_ZPUB = r"""
-import json, struct, sys, time, zenoh
+_ZPUB = _WAIT_UNTIL + r"""
+import json, struct, sys, zenoh
 ep, spin, lead = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
 sched = json.loads(sys.stdin.read())
 c = zenoh.Config()
@@ -102,11 +109,7 @@ while not pub.matching_status.matching and time.monotonic() < t_end:
 t0 = time.monotonic() + lead
 for i, (off, size) in enumerate(sched):
     due = t0 + off
-    now = time.monotonic()
-    if due - now > spin:
-        time.sleep(due - now - spin)
-    while time.monotonic() < due:
-        pass
+    wait_until(due, spin)
     pub.put(struct.pack("<qd", i, due) + bytes(max(0, size - 16)))
 time.sleep(0.5)
 s.close()

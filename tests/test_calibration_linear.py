@@ -49,6 +49,27 @@ def test_stator_local_mode_337_6_and_speed_independent(model):
         assert abs(modal.stator_mode(model, rpm) / f0 - 1) < 0.01
 
 
+def _pairs_below_450_at_rest(model):
+    """(frequency Hz, frame3's share of the kinetic energy) of each y/z mode pair below
+    450 Hz at 0 rpm."""
+    m = modal.modes(model, 0.0, fmax_hz=450.0)
+    order = np.argsort(m.frequencies_hz)
+    return [(float(m.frequencies_hz[i]), float(m.frame_share[i])) for i in order[0::2]]
+
+
+@pytest.mark.xfail(strict=True, reason="measured: 6 rotor pairs below the stator mode (50, 79, 112, 189, 271, "
+                   "279 Hz at rest), the stator mode the 7th: the elongated shaft's own bending (112, 189 Hz) "
+                   "and the 1# overhang rocking on the Disk 1 span (271, 279 Hz) are modes the paper's rotor "
+                   "does not have below 450 Hz; met only by an elongated shaft of 0.4 mm wall (README, Calibration)")
+def test_five_mode_pairs_below_450_hz_the_fifth_the_stator_mode(model):
+    """Paper §4.1, Fig. 14a and 15: five pairs of resonance lines within 450 Hz, the first
+    four mostly rotor, the fifth the 3# Frame's local mode at 337.6 Hz."""
+    pairs = _pairs_below_450_at_rest(model)
+    assert len(pairs) == 5, pairs
+    assert all(share < 0.5 for _, share in pairs[:4]) and pairs[4][1] > 0.5, pairs
+    assert pairs[4][0] == pytest.approx(337.6, rel=0.01)
+
+
 def test_frame3_stiffness_scale_121_moves_mode_up_10_percent(model):
     cfg = load_config(sets=["stator.frame3.stiffness_scale=1.21"])
     ratio = modal.stator_mode(build_model(cfg)) / modal.stator_mode(model)
