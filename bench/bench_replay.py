@@ -330,11 +330,10 @@ def one_x(path: Path, tmp: Path, seconds: float) -> tuple[float, float, float, f
     inside = (at_ns >= got[0].log_ns) & (at_ns <= got[-1].log_ns)
     f = jitter_ms(np.repeat(late[inside], w[inside]))
     # the library's floor, right after: plain zenoh putting the same sizes at the same times
-    zl = ZenohFloor([(m.log_ns - t0) / 1e9 for m in orig], [len(m.data) for m in orig]).result()
-    z = np.append(jitter_ms(zl[~np.isnan(zl)]), np.full(int(np.isnan(zl).sum()), np.inf))
+    z = jitter_ms(ZenohFloor([(m.log_ns - t0) / 1e9 for m in orig], [len(m.data) for m in orig]).result())
     return (float(np.percentile(err, 50)), float(np.percentile(err, 99)),
             float(np.percentile(f, 50)), float(np.percentile(f, 99)),
-            float(np.percentile(z, 50)), float(np.percentile(z, 99)), len(got))
+            float(np.percentile(z, 50, method="higher")), float(np.percentile(z, 99, method="higher")), len(got))
 
 
 def plain_load(path: Path) -> tuple[float, int]:

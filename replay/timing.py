@@ -92,15 +92,24 @@ class Floor:
         return np.array(d["woke"]), np.array(d["got"]), np.array(d["at_ns"], np.int64)
 
 
-_ZPUB = _WAIT_UNTIL + r"""
-import json, struct, sys, zenoh
+# both zenoh floor processes: a peer on loopback, no scouting, no shared memory
+_ZPEER = r"""
+import json, zenoh
+def open_peer(**endpoints):
+    c = zenoh.Config()
+    for k, v in (("mode", '"peer"'), ("scouting/multicast/enabled", "false"),
+                 ("transport/shared_memory/enabled", "false")):
+        c.insert_json5(k, v)
+    for kind, eps in endpoints.items():
+        c.insert_json5(f"{kind}/endpoints", json.dumps(eps))
+    return zenoh.open(c)
+"""
+
+_ZPUB = _WAIT_UNTIL + _ZPEER + r"""
+import struct, sys
 ep, spin, lead = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
 sched = json.loads(sys.stdin.read())
-c = zenoh.Config()
-for k, v in (("mode", '"peer"'), ("scouting/multicast/enabled", "false"),
-             ("transport/shared_memory/enabled", "false"), ("listen/endpoints", json.dumps([ep]))):
-    c.insert_json5(k, v)
-s = zenoh.open(c)
+s = open_peer(listen=[ep])
 pub = s.declare_publisher("floor/x", congestion_control=zenoh.CongestionControl.BLOCK,
                           reliability=zenoh.Reliability.RELIABLE, express=True)
 t_end = time.monotonic() + 20
@@ -115,15 +124,10 @@ time.sleep(0.5)
 s.close()
 """
 
-_ZSUB = r"""
-import json, struct, sys, threading, time, zenoh
+_ZSUB = _ZPEER + r"""
+import struct, sys, threading, time
 ep, n = sys.argv[1], int(sys.argv[2])
-c = zenoh.Config()
-for k, v in (("mode", '"peer"'), ("scouting/multicast/enabled", "false"),
-             ("transport/shared_memory/enabled", "false"), ("connect/endpoints", json.dumps([ep])),
-             ("listen/endpoints", '["tcp/127.0.0.1:0"]')):
-    c.insert_json5(k, v)
-s = zenoh.open(c)
+s = open_peer(connect=[ep], listen=["tcp/127.0.0.1:0"])
 late = [None] * n
 done = threading.Event()
 count = [0]
@@ -169,6 +173,11 @@ class ZenohFloor:
 
 
 def jitter_ms(late_s: np.ndarray) -> np.ndarray:
-    """|lateness − its median| in ms: a constant latency is not a timing error."""
+    """|lateness − its median| in ms: a constant latency is not a timing error. A NaN (a
+    message lost, as ``ZenohFloor`` reports it) is infinitely late; the median is that of
+    the others."""
     e = np.asarray(late_s, float)
-    return np.abs(e - np.median(e)) * 1e3
+    lost = np.isnan(e)
+    if lost.all():
+        return np.full(e.shape, np.inf)
+    return np.where(lost, np.inf, np.abs(e - np.median(e[~lost])) * 1e3)

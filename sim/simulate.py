@@ -6,7 +6,6 @@ profile (piecewise-linear rpm in time) and returns a ``Result``. Pure numerics: 
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -297,10 +296,12 @@ class Simulator:
     def check_bounded(self, q: np.ndarray, t_s: float) -> None:
         """Raise ``Diverged`` if a station of the reduced state ``q`` is more than
         ``DIVERGED_M`` from its static position (or not finite) at profile time ``t_s``."""
-        d = self.red.T @ (np.asarray(q, float) - self.q_static)
-        far = {nm: math.hypot(d[int(iy)], d[int(iz)]) for nm, (iy, iz) in self.model.stations.items()}
-        nm, r = max(far.items(), key=lambda kv: kv[1] if math.isfinite(kv[1]) else math.inf)
-        if not (math.isfinite(r) and r <= DIVERGED_M):
+        names = list(self.model.stations)
+        d = self.red.T[np.concatenate(list(self.model.stations.values()))] @ (np.asarray(q, float) - self.q_static)
+        r_m = np.hypot(d[0::2], d[1::2])
+        k = int(np.argmax(np.nan_to_num(r_m, nan=np.inf)))
+        if not r_m[k] <= DIVERGED_M:                 # NaN too
+            nm, r = names[k], r_m[k]
             raise Diverged(f"input: the simulation diverged at t = {t_s:.3f} s: {nm} is {r * 1e3:.3g} mm from "
                            f"its rest position (limit {DIVERGED_M * 1e3:g} mm); the model is unstable with this "
                            f"configuration and faults (a rub's friction, say: lower it or raise its damping)")

@@ -11,6 +11,7 @@ import scipy.linalg as sla
 
 from rig.config import load_config
 from sim import faults as F
+from sim.model import build_model
 from sim.simulate import Profile, Simulator
 
 FS = 25600.0
@@ -75,7 +76,7 @@ def _forward_bands_hz(rpm: float, station: str, k_contact: float) -> list[tuple[
     that touches part of the time can make the rotor whirl."""
     from sim import modal
 
-    m0 = Simulator(load_config(sets=QUIET)).model
+    m0 = build_model(load_config(sets=QUIET))
     iy, iz = (int(i) for i in m0.stations[station])
     freqs = []
     for k in (0.0, k_contact):

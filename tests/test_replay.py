@@ -298,8 +298,7 @@ def _zenoh_floor_p99(msgs) -> float:
 
     t0 = msgs[0][2]
     late = ZenohFloor([(m[2] - t0) / 1e9 for m in msgs], [len(m[1]) for m in msgs]).result()
-    lost = np.isnan(late)
-    return float(np.percentile(np.append(jitter_ms(late[~lost]), np.full(lost.sum(), np.inf)), 99))
+    return float(np.percentile(jitter_ms(late), 99, method="higher"))   # "higher": a lost (inf) stays inf, not nan
 
 
 def _floor_skip(floor_p99: float, what: str) -> None:
@@ -589,3 +588,14 @@ def test_corrupt_log_is_refused(log, tmp_path, capsys):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("rig: error: ") and "is corrupt at byte" in last and "chunk" in last
+
+
+def test_jitter_counts_a_lost_message_as_infinitely_late_and_the_median_is_the_others():
+    from replay.timing import jitter_ms
+
+    late_s = np.r_[np.full(97, 0.010), 0.012, np.nan, np.nan]       # a 10 ms latency, one 2 ms late, two lost
+    j = jitter_ms(late_s)
+    assert np.allclose(j[:97], 0.0) and j[97] == pytest.approx(2.0)
+    assert np.isinf(j[98:]).all()
+    assert np.isinf(np.percentile(j, 99, method="higher"))           # 2 % lost: the p99 is not met
+    assert np.isinf(jitter_ms(np.array([np.nan, np.nan]))).all()
