@@ -34,7 +34,6 @@ import gc
 import json
 import math
 import queue
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -337,11 +336,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 finished.add((route.rig, msg.node or "rig"))
         return True
 
-    # a message is stamped in zenoh's callback thread, which waits for the GIL while this
-    # thread decodes and writes; at Python's default 5 ms switch interval that wait was the
-    # 1x replay's timing error on a loaded machine (p99 6-11 ms, 3 of 4 runs; 0 of 6 at 0.5 ms)
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch, 0.0005))
+    restore_switch = bus.quick_gil_handoff()   # zenoh's thread stamps arrivals while this one writes
     try:
         while True:
             while snap is not None and not triggers.empty():
@@ -384,7 +379,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             if not take(in_order(batch, now)):
                 break
     finally:
-        sys.setswitchinterval(switch)
+        restore_switch()
         if writer is not None:
             try:
                 writer.close()

@@ -26,7 +26,6 @@ import collections
 import gc
 import json
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -359,8 +358,7 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
         node(str(meta["rig_id"]))
     n_bytes = skipped = 0
     t_start = clock()
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch, 0.0005))   # a due message waits less for the reader thread
+    restore_switch = bus.quick_gil_handoff()   # a due message waits less for the reader thread
     try:
         # publishers before the clock starts: declaring one costs milliseconds
         for topic, (schema, enc) in log.topics().items():
@@ -441,7 +439,7 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
         status("finished", out.reason + waits_note(out))
         time.sleep(0.3 if opts.max_speed else 0.2)   # let the last samples leave before the token goes
     finally:
-        sys.setswitchinterval(switch)
+        restore_switch()
         player.close()
         reach.close()
         for n in nodes.values():

@@ -24,6 +24,7 @@ from __future__ import annotations
 import collections
 import json
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -498,6 +499,21 @@ class Sender:
                 self._queue.popleft()
                 self._done += 1
                 self._cv.notify_all()
+
+
+# Python hands the GIL to a waiting thread every 5 ms by default; zenoh's callback thread
+# (stamping a message's arrival) and a paced sender (due now) waited that long behind a
+# decoding or computing thread: the 1x replay's p99 was 6-11 ms on a loaded machine (3 of 4
+# runs), 0 of 6 at 0.5 ms.
+GIL_SWITCH_S = 0.0005
+
+
+def quick_gil_handoff(interval_s: float = GIL_SWITCH_S) -> Callable[[], None]:
+    """Shorten the interpreter's GIL switch interval to ``interval_s`` (never lengthen it);
+    returns the function that restores it (call it in a ``finally``)."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(min(before, interval_s))
+    return lambda: sys.setswitchinterval(before)
 
 
 class StopFlag:

@@ -31,7 +31,6 @@ import gc
 import json
 import os
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -330,8 +329,7 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     t_status = 0.0
     sim_s, rpm, lag, reason = 0.0, float(source.profile.rpm[0]), 0.0, "end of profile"
     ahead = Ahead(source.blocks(), ahead_blocks)    # after start_ns: the blocks' times derive from it
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch, 0.0005))   # a due block waits less for the computing thread's GIL
+    restore_switch = bus.quick_gil_handoff()   # a due block waits less for the computing thread's GIL
     try:
         while True:
             waited = not ahead.ready()
@@ -369,7 +367,7 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
         sender.flush(HOLD_S)
         time.sleep(0.2)   # let the last samples leave before the token goes
     finally:
-        sys.setswitchinterval(switch)
+        restore_switch()
         gc.unfreeze()
         ahead.close()
         sender.close()

@@ -296,3 +296,21 @@ def test_sender_waits_for_a_put_only_briefly_queues_behind_a_stuck_one_then_refu
     s.close(timeout_s=0.2)                                                  # a stuck put does not hold close
     assert time.monotonic() - t < 0.5
     pub.free.set()
+
+
+def test_quick_gil_handoff_shortens_the_switch_interval_never_lengthens_it_and_restores_it():
+    import sys
+
+    before = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(0.005)
+        restore = bus.quick_gil_handoff()
+        assert sys.getswitchinterval() == pytest.approx(bus.GIL_SWITCH_S)
+        restore()
+        assert sys.getswitchinterval() == pytest.approx(0.005)
+        sys.setswitchinterval(0.0001)                     # already shorter: left as it is
+        restore = bus.quick_gil_handoff()
+        assert sys.getswitchinterval() == pytest.approx(0.0001, rel=0.05)   # held in microseconds
+        restore()
+    finally:
+        sys.setswitchinterval(before)
