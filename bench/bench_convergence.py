@@ -9,7 +9,9 @@ Two cases, each against a fine-step reference (h/32, event method):
    first contacts and the peak contact force.
 Errors: contact-onset time (µs) and peak contact force (%), for steps h = 1/25.6 kHz ·
 {1, 1/2, 1/4}, for "frozen" (the classical scheme: state of the step start, Fig. 10a),
-"implicit" (contact law inside Newton, no split) and "event" (split at the event, Fig. 10b).
+"implicit" (contact law inside Newton, no split), "event" (split at the event, Fig. 10b, both
+parts read off Newmark steps' interpolants) and "event-exact" (the same split as two true
+Newmark steps of τ and h − τ, refactorised; what the unreduced model uses).
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from sim import integrate
 from sim.simulate import Profile, Simulator
 
 FS = 25600.0
-METHODS = {"frozen": integrate.FROZEN, "implicit": integrate.IMPLICIT, "event": integrate.EVENT}
+METHODS = {"frozen": integrate.FROZEN, "implicit": integrate.IMPLICIT, "event": integrate.EVENT,
+           "event-exact": integrate.EVENT_EXACT}
 
 
 def free_journal():
@@ -35,13 +38,13 @@ def free_journal():
     ref = _free_journal(integrate.EVENT, h=1 / FS / 32, nsteps=4000 * 32)
     t_ref, f_ref = ref[4][:4], np.max(np.abs(ref[2][:, 0]))
     print(f"   reference: onset {t_ref[0] * 1e3:.6f} ms, peak force {f_ref:.1f} N")
-    print(f"   {'method':9s} {'h (µs)':>7s} {'onset err (µs)':>15s} {'peak F err':>11s} {'|v| after/before - 1':>21s}")
+    print(f"   {'method':11s} {'h (µs)':>7s} {'onset err (µs)':>15s} {'peak F err':>11s} {'|v| after/before - 1':>21s}")
     for name, code in METHODS.items():
         for div in (1, 2, 4):
             Y, V, FB, st, ev, _ = _free_journal(code, h=1 / FS / div, nsteps=4000 * div)
             free = (FB[:, 0] == 0) & (np.abs(Y[:, 0]) < 0.5e-4)
             rest = np.max(np.abs(np.abs(V[free, 0]) / 0.02 - 1))
-            print(f"   {name:9s} {1e6 / FS / div:7.2f} {abs(ev[0] - t_ref[0]) * 1e6:15.4f} "
+            print(f"   {name:11s} {1e6 / FS / div:7.2f} {abs(ev[0] - t_ref[0]) * 1e6:15.4f} "
                   f"{100 * (np.max(np.abs(FB[:, 0])) / f_ref - 1):10.2f}% {rest:21.2e}")
 
 
@@ -61,14 +64,14 @@ def rig_window():
     t_ref = ref.event_times
     f_ref = np.max(np.hypot(*ref.bearing_force.T))
     print(f"   reference: {len(t_ref)} events, first at {t_ref[0] * 1e3:.4f} ms, peak force {f_ref:.1f} N")
-    print(f"   {'method':9s} {'h (µs)':>7s} {'first onset err (µs)':>21s} {'peak F err':>11s}")
+    print(f"   {'method':11s} {'h (µs)':>7s} {'first onset err (µs)':>21s} {'peak F err':>11s}")
     for name in METHODS:
         for div in (1, 2, 4):
             r = one(name, div)
             n = min(len(r.event_times), len(t_ref), 1)
             err = abs(r.event_times[0] - t_ref[0]) * 1e6 if n else float("nan")
             fpk = np.max(np.hypot(*r.bearing_force.T))
-            print(f"   {name:9s} {1e6 / FS / div:7.2f} {err:21.4f} {100 * (fpk / f_ref - 1):10.2f}%")
+            print(f"   {name:11s} {1e6 / FS / div:7.2f} {err:21.4f} {100 * (fpk / f_ref - 1):10.2f}%")
 
 
 if __name__ == "__main__":

@@ -375,7 +375,16 @@ def _law_at(qv, vv, damp, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, cleara
                 nroll, xk, h2, kslice, defect, f, J)
 
 
-FROZEN, EVENT, IMPLICIT = 0, 1, 2   # contact-state handling within a step
+FROZEN, EVENT, IMPLICIT, EVENT_EXACT = 0, 1, 2, 3   # contact-state handling within a step
+# EVENT's split reads both parts off cubic Hermite interpolants of Newmark steps; a mode
+# with ω·h well above 1 is not resolved by the step, its interpolant overshoots, and
+# average-acceleration Newmark never damps what the read-back puts there: the unreduced
+# rig (ω_max·h = 30 at 25.6 kHz) ran away within 0.1 s at 1000 rpm, the reduced one
+# (ω_max·h = 0.97) does not. Above this bound the split refactorises (EVENT_EXACT: a
+# Newmark step of τ, then one of h − τ; two factorisations per event, each step a true
+# Newmark step, so nothing is interpolated). Chosen: a period of the stiffest mode then
+# spans fewer than π steps.
+EXACT_SPLIT_OMEGA_H = 2.0
 # Events closer than MIN_SPLIT·h to a step boundary are taken at the boundary: the split's
 # look-ahead step would buy an onset-time shift ≤ MIN_SPLIT·h = 0.4 µs at 25.6 kHz.
 MIN_SPLIT = 1e-2
@@ -390,7 +399,8 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
 
     method: FROZEN — the contact state of the step start holds for the whole step (the
     classical scheme of paper Fig. 10a); EVENT — a step whose end state differs is split at
-    the event time (Fig. 10b); IMPLICIT — the full contact law inside the Newton iteration,
+    the event time (Fig. 10b), EVENT_EXACT the same with both parts true Newmark steps (of τ
+    and h − τ, refactorised: see EXACT_SPLIT_OMEGA_H); IMPLICIT — the full contact law inside the Newton iteration,
     no split. ev_t receives the event times (s) up to its length. ``resume`` (length n + 7, or
     empty) holds [a, ω of the factorisation, contact gap, steps done since t0, the last
     bearing force (4)] to continue a
@@ -479,7 +489,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         if use_crb and (g > 0.0) != in0:
             stats[0] += 1
             t_ev = t1
-            if method == EVENT:
+            if method == EVENT or method == EVENT_EXACT:
                 # locate τ* on the cubic Hermite interpolant of x over the trial step
                 x0 = P @ q
                 xd0 = P @ v
@@ -518,7 +528,34 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                 tau = 0.5 * (lo + hi) * h
                 t_ev = t + tau
                 if tau <= (1.0 - MIN_SPLIT) * h:
-                    if tau > MIN_SPLIT * h:
+                    if tau > MIN_SPLIT * h and method == EVENT_EXACT:
+                        # part 1: a Newmark step of τ in the old state; part 2: one of h − τ
+                        # in the new state, each with its own factorisation
+                        stats[3] += 1
+                        fac1 = _factor(tau, M, K, D, P, Fg, By, Bz)
+                        fac2 = _factor(h - tau, M, K, D, P, Fg, By, Bz)
+                        stats[2] += 2
+                        _, it2, _, rb = _step(tau, q, v, a, t + tau, fac1, P, xoff, tk, wk, thk, U, ph, LD,
+                                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
+                                              damp, in0, Br, rub, defect, q1, v1, acc1, f, J, FR, fprev)
+                        stats[1] += it2
+                        law = not in0
+                        for _ in range(2):
+                            g, it2, _, rb = _step(h - tau, q1, v1, acc1, t1, fac2, P, xoff, tk, wk, thk, U,
+                                                  ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
+                                                  centr, damp, law, Br, rub, defect, qn, vn, an, f, J, FR,
+                                                  fprev)
+                            stats[1] += it2
+                            if law:
+                                break
+                            g = _law_at(qn, qn, 0.0, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice,
+                                        clearance, cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+                            for i in range(4):
+                                f[i] = 0.0
+                            if g <= 0.0:
+                                break
+                            law = True      # contact ended and began again before t1
+                    elif tau > MIN_SPLIT * h:
                         # part 1, to the event in the old state: the trial step's own cubic
                         # Hermite interpolant (the one τ* was found on); g = 0 there, so the
                         # bearing carries no force and the equation of motion gives ẍ

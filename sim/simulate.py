@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 
 from . import integrate
 from .bearing import NO_DEFECT, bearing_force, slice_table
@@ -124,6 +125,8 @@ class Simulator:
         else:
             self.red = craig_bampton(m, boundary, n_modes) if reduction == "craig-bampton" else identity(m)
         T = self.red.T
+        # the stiffest mode of the linear part (bearing open): decides how a step is split
+        self.omega_max = float(np.sqrt(max(sla.eigh(self.red.K, self.red.M, eigvals_only=True)[-1], 0.0)))
         self.labels, Ofull = station_matrix(m, STATIONS)
         self.O = Ofull @ T
         self.By = np.array([T[iy] for iy, _, _, _ in m.unbalance]).reshape(-1, self.red.n)
@@ -207,7 +210,10 @@ class Simulator:
         fs = float(fs or self.cfg["sim"]["fs"])
         if method is None:
             method = "event" if self.cfg["sim"]["event_function"] else "frozen"
-        code = {"frozen": integrate.FROZEN, "event": integrate.EVENT, "implicit": integrate.IMPLICIT}[method]
+        code = {"frozen": integrate.FROZEN, "event": integrate.EVENT, "implicit": integrate.IMPLICIT,
+                "event-exact": integrate.EVENT_EXACT}[method]
+        if code == integrate.EVENT and self.omega_max / fs > integrate.EXACT_SPLIT_OMEGA_H:
+            code = integrate.EVENT_EXACT     # modes the step does not resolve (the unreduced model)
         tk = np.asarray(profile.t, float) + settle
         wk = np.asarray(profile.rpm, float) * RPM
         if settle > 0:
@@ -250,8 +256,10 @@ class Simulator:
             max_events: int = 100_000, progress=None) -> Result:
         """Integrate the profile with step 1/fs; ``settle`` s at the first speed run first
         (not returned) so the start-up transient has died away. ``method``: "event" (paper
-        §3), "frozen" (classical: contact state of the step start) or "implicit" (contact law
-        in the Newton loop, no split); default from ``sim.event_function``. ``q0``/``v0``:
+        §3; split by interpolation, or refactorised as "event-exact" when the model holds modes
+        the step does not resolve: ``integrate.EXACT_SPLIT_OMEGA_H``), "frozen" (classical:
+        contact state of the step start) or "implicit" (contact law in the Newton loop, no
+        split); default from ``sim.event_function``. ``q0``/``v0``:
         reduced initial state (default: static equilibrium at rest). ``progress(frac)`` is
         called from the caller's thread while the integration runs."""
         fs, tk, wk, thk, call = self._setup(profile, fs, method, settle)

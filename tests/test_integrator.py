@@ -35,20 +35,23 @@ def _free_journal(method, v0=0.02, clearance=1.013e-4, nsteps=3000, h=H, damp=0.
     return Y, V, FB, stats, ev[: min(int(stats[0]), 64)], m
 
 
-def test_event_split_finds_known_onset_time():
+@pytest.mark.parametrize("split", [integrate.EVENT, integrate.EVENT_EXACT])
+def test_event_split_finds_known_onset_time(split):
     clearance, v0 = 1.013e-4, 0.02
     xk, h2, _ = slice_table(build_model(load_config()).crb)
     t_star = (clearance + h2.min()) / v0  # free flight: the crown's centre slice touches here
     assert abs(t_star / H - round(t_star / H)) > 0.2
-    _, _, _, stats, ev, _ = _free_journal(integrate.EVENT, v0, clearance)
+    _, _, _, stats, ev, _ = _free_journal(split, v0, clearance)
     assert stats[3] >= 1
     assert ev[0] == pytest.approx(t_star, abs=1e-9)
+    if split == integrate.EVENT_EXACT:
+        assert stats[2] == 1 + 2 * stats[3]          # two factorisations per split step
     _, _, _, _, ev_classic, _ = _free_journal(integrate.FROZEN, v0, clearance)
     assert abs(ev_classic[0] - t_star) > 1e-3 * H  # the classical scheme sees it on the grid only
     assert abs(ev_classic[0] - t_star) <= H
 
 
-@pytest.mark.parametrize("method", [integrate.EVENT, integrate.FROZEN, integrate.IMPLICIT])
+@pytest.mark.parametrize("method", [integrate.EVENT, integrate.EVENT_EXACT, integrate.FROZEN, integrate.IMPLICIT])
 def test_energy_balance_without_damping(method):
     """Elastic impacts, no damping: the journal leaves each impact as fast as it came."""
     Y, V, FB, stats, ev, m = _free_journal(method, nsteps=4000)
@@ -58,7 +61,7 @@ def test_energy_balance_without_damping(method):
     assert stats[0] >= 4  # begins and ends of at least two impacts
     # the classical scheme's error depends on where the impacts fall on the step grid
     # (measured 0.17–0.23 as rounding moved them); the event split's does not
-    tol = {integrate.EVENT: 1e-2, integrate.IMPLICIT: 2e-2, integrate.FROZEN: 3e-1}[method]
+    tol = {integrate.EVENT: 1e-2, integrate.EVENT_EXACT: 1e-2, integrate.IMPLICIT: 2e-2, integrate.FROZEN: 3e-1}[method]
     assert np.max(np.abs(speeds / 0.02 - 1)) < tol
 
 
@@ -97,3 +100,36 @@ def test_a_run_compiled_in_the_process_equals_the_same_run_loaded_from_the_cache
     out = [subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
                           timeout=600, check=True).stdout for _ in range(2)]
     assert out[0] == out[1] and out[0].strip()
+
+
+def _one_x_um(y: np.ndarray, fs: float, rpm: float) -> float:
+    """1X amplitude (µm) of a record of whole revolutions."""
+    t = np.arange(len(y)) / fs
+    e = np.exp(-2j * np.pi * rpm / 60.0 * t)
+    return float(2 * abs(np.mean((y - y.mean()) * e)) * 1e6)
+
+
+@pytest.mark.slow
+def test_the_unreduced_model_splits_exactly_and_agrees_with_the_reduced_one(monkeypatch):
+    """What the reduction costs, with the clearance bearing in contact and out of it: the
+    unreduced 180-DOF model (ω_max·h = 30) against the 30-DOF Craig–Bampton one at 1000 rpm
+    (journal on the rollers 80 % of the time, an event every few milliseconds). With the
+    interpolating split the unreduced model runs away, which is why it splits exactly."""
+    from sim.simulate import Diverged, Profile, Simulator
+
+    cfg = load_config()
+    fs, rpm, dur = 25600.0, 1000.0, 0.36        # six revolutions
+    red = Simulator(cfg)
+    full = Simulator(cfg, reduction="none")
+    assert red.omega_max / fs < integrate.EXACT_SPLIT_OMEGA_H < full.omega_max / fs
+    r_red = red.run(Profile.constant(rpm, dur))
+    r_full = full.run(Profile.constant(rpm, dur))
+    assert r_full.stats["split_steps"] > 20 and r_full.stats["factorisations"] >= 2 * r_full.stats["split_steps"]
+    assert r_red.stats["factorisations"] < 5                  # the reduced model's split needs none
+    assert abs(r_full.contact.mean() - r_red.contact.mean()) < 0.02
+    for st in ("disk1_y", "disk2_y", "support3_y", "frame3_y"):
+        a_red, a_full = _one_x_um(r_red.y[st], fs, rpm), _one_x_um(r_full.y[st], fs, rpm)
+        assert a_full == pytest.approx(a_red, rel=0.02), st
+    monkeypatch.setattr(integrate, "EXACT_SPLIT_OMEGA_H", np.inf)   # the interpolating split
+    with pytest.raises(Diverged):
+        full.run(Profile.constant(rpm, 0.2))
