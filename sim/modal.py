@@ -142,8 +142,7 @@ def unbalance_response(model: Model, speeds_rpm, stations=("disk1", "disk2", "su
         Z = model.K_crb_linear - W**2 * model.M + 1j * W * (model.C + W * model.G)
         Q = np.linalg.solve(Z, F)
         for s in out:
-            iy, iz = model.stations[s]
-            Y, Zc = Q[iy], Q[iz]
+            Y, Zc = model.station_rows(s) @ Q
             # semi-major axis of the ellipse (Re(Y e^{iωt}), Re(Z e^{iωt}))
             a = 0.5 * (abs(Y + 1j * Zc) + abs(Y - 1j * Zc))
             out[s][i] = a

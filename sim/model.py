@@ -69,6 +69,17 @@ class Model:
     def ndof(self) -> int:
         return self.M.shape[0]
 
+    def station_rows(self, name: str) -> np.ndarray:
+        """(2, ndof): the rows that read station ``name``'s (y, z) displacement from q (a
+        modal stator's station reads its mode shapes off the modal coordinates)."""
+        st = self.stations[name]
+        rows = np.zeros((2, self.ndof))
+        if isinstance(st, tuple):
+            rows[:, self.dofs["stator_modal"]] = st[1]
+        else:
+            rows[0, int(st[0])] = rows[1, int(st[1])] = 1.0
+        return rows
+
 
 class _Assembler:
     def __init__(self) -> None:
@@ -137,6 +148,55 @@ def crb_params(cfg: dict, name: str, support: dict) -> CRBParams:
         initial_cage_angle=np.deg2rad(b["initial_cage_angle_deg"]), static_load=b["static_load"],
         linear_stiffness=support["bearing_stiffness"], align_tilt=bool(b.get("align_tilt", True)),
     )
+
+
+def load_modal_stator(path: str | Path, supports: list[str]) -> tuple[np.ndarray, np.ndarray, dict]:
+    """A user's modal stator from an ``.npz``: ``frequencies_hz`` and ``modal_masses`` (n each,
+    finite, > 0), ``<support>_shape`` (2 × n: the seat's y and z per unit modal coordinate;
+    at least one, or the stator would not touch the rotor) and optional ``<station>_shape``
+    (2 × n, a point to read, e.g. ``frame3_shape``). Returns (f, m, shapes by name); anything
+    else is a ``ValueError`` naming the file and the array."""
+    def bad(why: str) -> ValueError:
+        return ValueError(f"input: stator.modal_file {path}: {why}")
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: np.asarray(data[k]) for k in data.files}
+    except Exception as exc:  # noqa: BLE001 - one line to the user
+        # numpy takes a file that is not an archive for a pickle, and says so
+        raise bad("not an .npz archive (numpy.savez)" if "pickle" in str(exc) else str(exc)) from None
+    for key in ("frequencies_hz", "modal_masses"):
+        if key not in arrays:
+            raise bad(f"no array {key!r}")
+    try:
+        f = np.asarray(arrays.pop("frequencies_hz"), float)
+        m = np.asarray(arrays.pop("modal_masses"), float)
+    except (TypeError, ValueError):
+        raise bad("frequencies_hz and modal_masses must be numbers") from None
+    if f.ndim != 1 or f.shape != m.shape or len(f) == 0:
+        raise bad(f"frequencies_hz {f.shape} and modal_masses {m.shape} must be two lists of the same length n >= 1")
+    for key, a in (("frequencies_hz", f), ("modal_masses", m)):
+        if not (np.all(np.isfinite(a)) and np.all(a > 0)):
+            raise bad(f"{key} must be finite and > 0 (got {a.tolist()})")
+    shapes = {}
+    for key, a in arrays.items():
+        name = key[:-len("_shape")] if key.endswith("_shape") else None
+        if not name:
+            raise bad(f"unknown array {key!r} (expected frequencies_hz, modal_masses, <support>_shape, "
+                      f"<station>_shape)")
+        if name.startswith("support") and name not in supports:
+            raise bad(f"{key}: no such support (the rig has {', '.join(supports)})")
+        try:
+            a = np.asarray(a, float)
+        except (TypeError, ValueError):
+            raise bad(f"{key} must be numbers") from None
+        if a.size != 2 * len(f) or not np.all(np.isfinite(a)):
+            raise bad(f"{key} must be 2 x {len(f)} finite numbers (y and z per mode), got shape {a.shape}")
+        shapes[name] = a.reshape(2, len(f))
+    if not any(name in supports for name in shapes):
+        raise bad(f"no <support>_shape array ({', '.join(s + '_shape' for s in supports)}): "
+                  "the stator would not touch the rotor")
+    return f, m, shapes
 
 
 def build_model(cfg: dict) -> Model:
@@ -218,23 +278,10 @@ def build_model(cfg: dict) -> Model:
         for s, sup in supports.items():
             seat_of[s] = asm.dofs[cnodes[int(np.argmin(np.abs(xc - sup["x"])))]][:2]
     elif model_kind == "modal":
-        path = Path(st["modal_file"])
-        try:
-            data = np.load(path, allow_pickle=False)
-            f = np.asarray(data["frequencies_hz"], float)
-            m = np.asarray(data["modal_masses"], float)
-        except Exception as exc:  # noqa: BLE001 - one line to the user
-            raise ValueError(f"input: stator.modal_file {path}: {exc}") from None
+        f, m, seat_map = load_modal_stator(st["modal_file"], sup_names)
         modal_idx = asm.node("stator_modal", float("nan"), len(f))
         asm.add("M", modal_idx, np.diag(m))
         asm.add("K", modal_idx, np.diag(m * (2 * np.pi * f) ** 2))
-        for s in sup_names:
-            key = f"{s}_shape"
-            if key in data:
-                seat_map[s] = np.asarray(data[key], float).reshape(2, len(f))
-        for key in data.files:
-            if key.endswith("_shape") and key[:-6] not in sup_names:
-                seat_map[key[:-6]] = np.asarray(data[key], float).reshape(2, len(f))
 
     # ---- supports: journal —bearing— housing —K— seat (the casing, or with
     # stator.frameN.carries_support the frame's modal mass: housing —K— frame —k— casing)
@@ -295,6 +342,8 @@ def build_model(cfg: dict) -> Model:
         for name, shape in seat_map.items():
             if name not in sup_names:
                 stations[name] = ("modal", shape)  # type: ignore[assignment]
+                # a frame's energy share (sim.modal): the modal stator's, all of it
+                frame_dofs[name] = modal_idx
 
     mats_out = asm.matrices()
     M, K, G = mats_out["M"], mats_out["K"], mats_out["G"]
@@ -319,22 +368,7 @@ def build_model(cfg: dict) -> Model:
 
 def station_matrix(model: Model, names=STATIONS) -> tuple[list[str], np.ndarray]:
     """Rows that read (y, z) of each station from q: returns labels and a (2k × ndof) matrix."""
-    labels, rows = [], []
-    for s in names:
-        st = model.stations.get(s)
-        if st is None:
-            continue
-        if isinstance(st, tuple):  # modal stator station: shape on the modal DOFs
-            idx = model.dofs["stator_modal"]
-            for c, ax in enumerate("yz"):
-                r = np.zeros(model.ndof)
-                r[idx] = st[1][c]
-                rows.append(r)
-                labels.append(f"{s}_{ax}")
-            continue
-        for c, ax in enumerate("yz"):
-            r = np.zeros(model.ndof)
-            r[st[c]] = 1.0
-            rows.append(r)
-            labels.append(f"{s}_{ax}")
-    return labels, np.array(rows)
+    present = [s for s in names if s in model.stations]
+    labels = [f"{s}_{ax}" for s in present for ax in "yz"]
+    rows = [model.station_rows(s) for s in present]
+    return labels, np.vstack(rows) if rows else np.zeros((0, model.ndof))

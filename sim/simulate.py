@@ -305,7 +305,8 @@ class Simulator:
         """Raise ``Diverged`` if a station of the reduced state ``q`` is more than
         ``DIVERGED_M`` from its static position (or not finite) at profile time ``t_s``."""
         names = list(self.model.stations)
-        d = self.red.T[np.concatenate(list(self.model.stations.values()))] @ (np.asarray(q, float) - self.q_static)
+        _, rows = station_matrix(self.model, names)
+        d = rows @ (self.red.T @ (np.asarray(q, float) - self.q_static))
         r_m = np.hypot(d[0::2], d[1::2])
         k = int(np.argmax(np.nan_to_num(r_m, nan=np.inf)))
         if not r_m[k] <= DIVERGED_M:                 # NaN too
