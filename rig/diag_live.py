@@ -109,9 +109,7 @@ class LiveAnalyzer:
         try:
             if not (1.0 <= m.sample_rate_hz <= MAX_RATE_HZ) or not 1 <= len(m.counts) <= MAX_BLOCK:
                 raise ValueError(f"block: rate {m.sample_rate_hz} Hz, {len(m.counts)} samples")
-            x = wire.block_values(m)
-            if not np.all(np.isfinite(x)):
-                raise ValueError("block: non-finite values")
+            x = wire.block_values(m)          # refuses a calibration that gives non-finite values
         except ValueError:
             self.skipped += 1
             return []

@@ -135,7 +135,13 @@ def block_values(m: pb.SampleBlock, *, engineering: bool = True) -> np.ndarray:
     c = m.calibration
     if c.sensitivity_v_per_unit == 0:
         raise ValueError(f"calibration: sensitivity_v_per_unit is 0 on channel '{m.channel}'")
-    return (counts * c.volts_per_count - c.offset_v) / c.sensitivity_v_per_unit
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = (counts * c.volts_per_count - c.offset_v) / c.sensitivity_v_per_unit
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"calibration: channel '{m.channel}' converts to non-finite values "
+                         f"(volts_per_count {c.volts_per_count:g}, offset_v {c.offset_v:g}, "
+                         f"sensitivity_v_per_unit {c.sensitivity_v_per_unit:g})")
+    return x
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,15 @@ def test_sample_block_round_trip_in_engineering_units():
     assert wire.stamp(m) == (123, 7)
 
 
+@pytest.mark.parametrize("field, value", [("sensitivity_v_per_unit", 0.0), ("sensitivity_v_per_unit", 1e-320),
+                                          ("volts_per_count", float("inf")), ("offset_v", float("nan"))])
+def test_a_calibration_that_gives_no_finite_value_is_refused_naming_the_channel(field, value):
+    cal = wire.calibration_message({**CAL, field: value})
+    m = wire.decode(pb.SampleBlock, wire.sample_block("disk1_v", cal, 0, 25600.0, 0, np.full(8, 2**22, np.int32)))
+    with pytest.raises(ValueError, match="calibration: .*'disk1_v'"):
+        wire.block_values(m)
+
+
 def test_topics_name_their_message():
     assert wire.topic("virtual", "sensor", "frame3_h") == "rig/virtual/sensor/frame3_h"
     assert wire.message_class("rig/virtual/sensor/frame3_h") is pb.SampleBlock
