@@ -251,11 +251,15 @@ class _Track:
             for c in self.cals:
                 if c.sensitivity_v_per_unit == 0:
                     raise ValueError(f"input: calibration: sensitivity_v_per_unit is 0 on channel '{name}'")
-            if len(self.cals) == 1:
-                _to_units(values, self.cals[0])
-            else:   # recalibrated during the log: block by block
-                for i, n, k in self.placed:
-                    _to_units(self.values[i:i + n], self.cals[k])
+            received = np.isfinite(values)               # gaps stay NaN; samples must stay finite
+            with np.errstate(over="ignore", invalid="ignore"):
+                if len(self.cals) == 1:
+                    _to_units(values, self.cals[0])
+                else:   # recalibrated during the log: block by block
+                    for i, n, k in self.placed:
+                        _to_units(self.values[i:i + n], self.cals[k])
+            if not np.all(np.isfinite(values[received])):
+                raise ValueError(f"input: calibration: channel '{name}' converts to non-finite values")
         seqs = sorted(set(self.seqs))
         missing = int(sum(b - a - 1 for a, b in zip(seqs, seqs[1:])))
         first_ns = self.origin + int(round((self.lo - self.shift) / self.fs * 1e9))

@@ -14,8 +14,8 @@ CAL = {"quantity": "velocity", "unit": "m/s", "sensitivity_v_per_unit": 20.0,
        "volts_per_count": 1e-6, "location": "frame3", "direction": "v"}
 
 
-def _write(path, n_blocks, skip=(), size=1024, split_bytes=None):
-    cal = wire.calibration_message(CAL)
+def _write(path, n_blocks, skip=(), size=1024, split_bytes=None, cal_fields=CAL):
+    cal = wire.calibration_message(cal_fields)
     t = np.arange(n_blocks * size) / FS
     x = 1e-3 * np.sin(2 * np.pi * 337.0 * t)                      # 1 mm/s at 337 Hz
     with LogWriter(path, split_bytes=split_bytes, chunk_bytes=50_000, flush_s=0.0) as w:
@@ -50,6 +50,13 @@ def test_a_lost_block_is_a_nan_gap_not_a_shift(tmp_path):
     assert v.missing_blocks == 1 and len(v.values) == len(x)
     assert np.isnan(v.values[7 * 1024:8 * 1024]).all()
     np.testing.assert_allclose(v.values[8 * 1024:], x[8 * 1024:], atol=1e-7)
+
+
+def test_a_calibration_that_gives_no_finite_value_is_refused_but_a_gap_is_not(tmp_path):
+    files, _ = _write(tmp_path / "a.mcap", 4, skip={2}, cal_fields={**CAL, "sensitivity_v_per_unit": 1e-320})
+    with pytest.raises(ValueError, match="input: calibration: channel 'frame3_v'"):
+        load_log(files, channels=["frame3_v"])
+    assert np.isnan(load_log(files, engineering=False).channels["frame3_v"].values[2048:3072]).all()
 
 
 def test_split_files_given_together_are_one_log(tmp_path):
