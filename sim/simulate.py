@@ -291,9 +291,9 @@ class Simulator:
         if progress is not None:
             progress(1.0)
         stats += out["r"][4]
-        self.check_bounded(out["r"][5], float(profile.t[-1]))
         wall = time.perf_counter() - t_wall
         t = profile.t[0] + (np.arange(out["r"][0].shape[0]) + 1) * h * decim
+        self.check_bounded(out["r"][5], float(profile.t[-1]), out["r"][0], t)
         events = ev_t[:min(int(out["r"][4][0]), max_events)] - settle + profile.t[0]
         return self._result(t, tk, wk, thk, settle, out["r"], events, {
             "events": int(stats[0]), "newton_iterations": int(stats[1]),
@@ -301,19 +301,33 @@ class Simulator:
             "steps": n_run + n_settle, "wall_s": wall, "reduced_dofs": self.red.n,
             "cutoff_hz": self.red.cutoff_hz})
 
-    def check_bounded(self, q: np.ndarray, t_s: float) -> None:
-        """Raise ``Diverged`` if a station of the reduced state ``q`` is more than
-        ``DIVERGED_M`` from its static position (or not finite) at profile time ``t_s``."""
+    def check_bounded(self, q: np.ndarray, t_s: float, y: np.ndarray | None = None,
+                      t_y: np.ndarray | None = None) -> None:
+        """Raise ``Diverged`` if a station is more than ``DIVERGED_M`` from its static
+        position (or not finite): in the outputs ``y`` (rows at times ``t_y``, columns
+        ``self.labels``), the first such sample, so an orbit that only passes through the
+        bound between block ends is caught; then in the reduced end state ``q`` at ``t_s``
+        (every station, not only the sensed ones)."""
+        if y is not None and len(y):
+            d = np.asarray(y, float) - self.O @ self.q_static
+            out = ~(np.hypot(d[:, 0::2], d[:, 1::2]) <= DIVERGED_M)          # NaN too
+            if out.any():
+                i, k = np.argwhere(out)[0]                                    # the first in time
+                self._diverged(self.labels[2 * k].rsplit("_", 1)[0], float(np.hypot(*d[i, 2 * k:2 * k + 2])),
+                               float(t_y[i]))
         names = list(self.model.stations)
         _, rows = station_matrix(self.model, names)
         d = rows @ (self.red.T @ (np.asarray(q, float) - self.q_static))
         r_m = np.hypot(d[0::2], d[1::2])
         k = int(np.argmax(np.nan_to_num(r_m, nan=np.inf)))
         if not r_m[k] <= DIVERGED_M:                 # NaN too
-            nm, r = names[k], r_m[k]
-            raise Diverged(f"input: the simulation diverged at t = {t_s:.3f} s: {nm} is {r * 1e3:.3g} mm from "
-                           f"its rest position (limit {DIVERGED_M * 1e3:g} mm); the model is unstable with this "
-                           f"configuration and faults (a rub's friction, say: lower it or raise its damping)")
+            self._diverged(names[k], float(r_m[k]), t_s)
+
+    @staticmethod
+    def _diverged(station: str, r_m: float, t_s: float) -> None:
+        raise Diverged(f"input: the simulation diverged at t = {t_s:.3f} s: {station} is {r_m * 1e3:.3g} mm from "
+                       f"its rest position (limit {DIVERGED_M * 1e3:g} mm); the model is unstable with this "
+                       f"configuration and faults (a rub's friction, say: lower it or raise its damping)")
 
     def stream(self, profile: Profile, *, block: int, fs: float | None = None,
                method: str | None = None, settle: float = 0.0, omega_tol: float = 0.05,
@@ -348,9 +362,9 @@ class Simulator:
             kp = None if faults is None else faults(t_start + k0 * h)
             r = call(n, settle, q, v, 1, np.zeros(0, np.int64), ev_t, omega_tol, resume, kp=kp)
             q, v = r[5], r[6]
-            self.check_bounded(q, t_start + (k0 + n) * h)
             st = r[4]
             t = profile.t[0] + (k0 + np.arange(n) + 1) * h
+            self.check_bounded(q, t_start + (k0 + n) * h, r[0], t)
             events = ev_t[:min(int(st[0]), max_events)] - settle + profile.t[0]
             yield self._result(t, tk, wk, thk, settle, r, events.copy(), {
                 "events": int(st[0]), "newton_iterations": int(st[1]), "steps": n,

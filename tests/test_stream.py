@@ -40,3 +40,21 @@ def test_shaft_angle_is_the_integral_of_speed(sim):
 def test_stream_rejects_an_empty_block(sim):
     with pytest.raises(ValueError, match="block"):
         next(sim.stream(Profile.constant(1000.0, 0.01), block=0))
+
+
+def test_an_orbit_that_leaves_the_bound_between_block_ends_is_caught_when_it_does(sim):
+    """The end state back near rest does not hide a station that went 11 mm out in the
+    middle of the block (the unreduced model under the interpolating split did this)."""
+    from sim.simulate import Diverged
+
+    rest = sim.O @ sim.q_static
+    y = np.tile(rest, (10, 1))
+    t = 0.5 + np.arange(10) * 1e-3
+    sim.check_bounded(sim.q_static, float(t[-1]), y, t)              # at rest: nothing
+    y[6, sim.labels.index("disk2_z")] += 0.011
+    y[8, sim.labels.index("frame3_y")] = np.nan
+    with pytest.raises(Diverged, match=r"t = 0\.506 s: disk2 is 11 mm"):
+        sim.check_bounded(sim.q_static, float(t[-1]), y, t)
+    y[6] = rest
+    with pytest.raises(Diverged, match=r"t = 0\.508 s: frame3 is nan mm"):
+        sim.check_bounded(sim.q_static, float(t[-1]), y, t)
