@@ -261,10 +261,11 @@ class Rub(Fault):
     stiffness of the casing and seal, 10⁶–10⁷ N/m), ``friction`` μ (0.1–0.3 steel on
     steel, dry), ``damping_n_s_m`` d. The drag torque is taken by the drive (the speed is
     prescribed). Partial rub clips the orbit once per turn: harmonics of 1X, ½X, and a
-    sub-synchronous whirl on a forward mode stiffened by the seal (measured with the
-    defaults on Disk 2 at 6400–6800 rpm: in contact 46–69 % of the time, 2X 0.002–0.016 →
-    1.2–2.5 µm, a whirl at 64, 91–101 Hz, 0.1–0.2× 1X; which mode is multistable, changing
-    with the settle time). At 7800 rpm the same rub spreads round the seal and its
+    sub-synchronous backward whirl (friction drags the contact point against the rotation)
+    on a backward mode stiffened by the seal (measured with the defaults on Disk 2 at
+    6400–6800 rpm: in contact 28–61 % of the time, 2X 0.002–0.016 → 0.14–2.8 µm, a
+    backward whirl at 46, 68 or 101 Hz, 10–76× its forward twin; which mode is multistable,
+    changing with the settle time and the libraries' rounding). At 7800 rpm the same rub spreads round the seal and its
     friction feeds a backward whirl (260–320 Hz) that grows without bound (4 of 6 runs
     over ±50 rpm and two settle times; which ones, a numpy release's rounding decides): the
     simulation stops with ``sim.simulate.Diverged``.

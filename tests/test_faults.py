@@ -70,10 +70,11 @@ def test_misalignment_raises_2x():
         assert b2 > 0.2 * b1                      # and is of the order of 1X
 
 
-def _forward_bands_hz(rpm: float, station: str, k_contact: float) -> list[tuple[float, float]]:
-    """Each forward rotor mode's frequency at ``rpm`` from free (no contact) to the seal in
-    full contact at ``station`` (``k_contact`` on both of its translations): where a rub
-    that touches part of the time can make the rotor whirl."""
+def _whirl_bands_hz(rpm: float, station: str, k_contact: float, whirl: str) -> list[tuple[float, float]]:
+    """Each of the first three rotor modes of ``whirl`` ("F" or "B") at ``rpm``, its
+    frequency from free (no contact) to the seal in full contact at ``station``
+    (``k_contact`` on both translations): where a rub that touches part of the time can make
+    the rotor whirl."""
     from sim import modal
 
     m0 = build_model(load_config(sets=QUIET))
@@ -85,18 +86,32 @@ def _forward_bands_hz(rpm: float, station: str, k_contact: float) -> list[tuple[
         m.K_crb_linear[iy, iy] += k
         m.K_crb_linear[iz, iz] += k
         md = modal.modes(m, rpm, fmax_hz=400.0)
-        freqs.append([f for f, w in zip(md.frequencies_hz, md.whirl) if w == "F"][:3])
+        freqs.append([f for f, w in zip(md.frequencies_hz, md.whirl) if w == whirl][:3])
     return [(float(lo), float(hi)) for lo, hi in zip(*freqs)]
+
+
+def _largest_whirl_line(y, z, lo_hz, hi_hz, fs=FS):
+    """The largest line of the full (two-sided) spectrum of y + iz with lo < |f| < hi:
+    (|f|, "F" or "B", its amplitude, the amplitude of the same frequency whirling the other way)."""
+    c = (np.asarray(y) - np.mean(y)) + 1j * (np.asarray(z) - np.mean(z))
+    w = np.hanning(len(c))
+    spec = np.abs(np.fft.fft(c * w)) / w.sum()
+    f = np.fft.fftfreq(len(c), 1 / fs)
+    band = (np.abs(f) > lo_hz) & (np.abs(f) < hi_hz)
+    i = int(np.argmax(np.where(band, spec, 0.0)))
+    j = int(np.argmin(np.abs(f + f[i])))
+    return abs(float(f[i])), ("F" if f[i] > 0 else "B"), float(spec[i]), float(spec[j])
 
 
 @pytest.mark.parametrize("rpm", [6400.0, 6800.0])
 def test_rub_gives_harmonics_and_sub_synchronous_whirl(rpm):
     """6400 and 6800 rpm (the rub scenario's speeds, about twice the first critical): the
     partial rub of Disk 2 on an offset seal clips the orbit once per turn (2X, 3X and a ½X
-    line, none of them in the healthy rig) and throws the rotor into a sub-synchronous whirl
-    on a forward mode stiffened by the seal; the orbit stays bounded. Which mode is not
-    robust (the motion is multistable: 64, 92 or 101 Hz with the settle time), so the test
-    asks for the band of either of the first two."""
+    line, none of them in the healthy rig) and throws the rotor into a sub-synchronous
+    backward whirl (the friction drags the contact point against the rotation) on a backward
+    mode stiffened by the seal; the orbit stays bounded. Which mode is not robust (the
+    motion is multistable: 46, 68 or 101 Hz with the settle time and the libraries'
+    rounding), so the test asks for the band of any of the first three."""
     fr = rpm / 60.0
     healthy = _run([], rpm, duration=1.5)
     rub_fault = F.Rub(station="disk2")
@@ -109,17 +124,17 @@ def test_rub_gives_harmonics_and_sub_synchronous_whirl(rpm):
     for k in (2, 3, 0.5):
         print(f"{k}X: {_amp(x0, k * fr) * 1e6:.4f} → {_amp(x1, k * fr) * 1e6:.4f} µm")
         assert _amp(x1, k * fr) > 10 * _amp(x0, k * fr) + 1e-9
-    f, a1 = _spectrum(x1)
-    sub = (f > 5.0) & (f < fr - 3.0)
-    f_sub, a_sub = f[sub][np.argmax(a1[sub])], a1[sub].max()
-    a_sub_healthy = _spectrum(x0)[1][sub].max()
-    bands = _forward_bands_hz(rpm, "disk2", rub_fault.stiffness_n_m)
-    print(f"largest sub-synchronous line {f_sub:.1f} Hz, {a_sub / _amp(x1, fr):.2f}× 1X "
-          f"({a_sub / a_sub_healthy:.0f}× the healthy rig's largest); forward modes "
-          f"free → in full contact {[(round(lo, 1), round(hi, 1)) for lo, hi in bands]} Hz; "
+    f_sub, whirl, a_sub, a_other = _largest_whirl_line(rub["disk2_y"][-25600:], rub["disk2_z"][-25600:],
+                                                       5.0, fr - 3.0)
+    a_sub_healthy = _largest_whirl_line(x0, healthy["disk2_z"][-25600:], 5.0, fr - 3.0)[2]
+    bands = _whirl_bands_hz(rpm, "disk2", rub_fault.stiffness_n_m, "B")
+    print(f"largest sub-synchronous line {f_sub:.1f} Hz {whirl} ({a_sub / a_other:.0f}× the other way, "
+          f"{a_sub / a_sub_healthy:.0f}× the healthy rig's largest); backward modes free → in full "
+          f"contact {[(round(lo, 1), round(hi, 1)) for lo, hi in bands]} Hz; "
           f"rub {100 * frac:.0f} % of the time; p-p {early * 1e6:.0f} → {late * 1e6:.0f} µm")
     assert a_sub > 10 * a_sub_healthy
-    assert any(lo - 1.0 <= f_sub <= hi + 1.0 for lo, hi in bands[:2]), (f_sub, bands)
+    assert whirl == "B" and a_sub > 3 * a_other, (whirl, a_sub, a_other)
+    assert any(lo - 1.0 <= f_sub <= hi + 1.0 for lo, hi in bands), (f_sub, bands)
 
 
 def test_a_rub_that_whips_is_refused_saying_where_and_when(tmp_path, capsys):
