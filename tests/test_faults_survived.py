@@ -154,9 +154,13 @@ def test_live_diagnostics_end_when_the_rig_vanishes(tmp_path):
     ep = _free_endpoint()
     diag = subprocess.Popen([sys.executable, "-m", "rig", "diagnose", "--live", "--set", f"bus.endpoint={ep}"],
                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
-    # a monitor yields the CPU to the rig: niced by the default 10
-    assert os.getpriority(os.PRIO_PROCESS, diag.pid) == min(os.getpriority(os.PRIO_PROCESS, 0) + 10, 19)
+    # a monitor yields the CPU to the rig: niced by the default 10 once it has parsed its
+    # arguments (a fresh clone's first start compiles and imports for seconds before that)
+    want, deadline = min(os.getpriority(os.PRIO_PROCESS, 0) + 10, 19), time.monotonic() + 30.0
+    while os.getpriority(os.PRIO_PROCESS, diag.pid) != want and time.monotonic() < deadline and diag.poll() is None:
+        time.sleep(0.1)
+    assert os.getpriority(os.PRIO_PROCESS, diag.pid) == want
+    time.sleep(1.0)                                        # its subscriptions declared
     rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
                             "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
