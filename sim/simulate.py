@@ -309,12 +309,16 @@ class Simulator:
         bound between block ends is caught; then in the reduced end state ``q`` at ``t_s``
         (every station, not only the sensed ones)."""
         if y is not None and len(y):
-            d = np.asarray(y, float) - self.O @ self.q_static
-            out = ~(np.hypot(d[:, 0::2], d[:, 1::2]) <= DIVERGED_M)          # NaN too
-            if out.any():
-                i, k = np.argwhere(out)[0]                                    # the first in time
-                self._diverged(self.labels[2 * k].rsplit("_", 1)[0], float(np.hypot(*d[i, 2 * k:2 * k + 2])),
-                               float(t_y[i]))
+            rest = self.O @ self.q_static
+            first = None                                    # (sample, station column pair, r)
+            for k in range(0, len(self.labels), 2):         # a pair at a time: no copy of y
+                r_m = np.hypot(y[:, k] - rest[k], y[:, k + 1] - rest[k + 1])
+                out = np.flatnonzero(~(r_m <= DIVERGED_M))  # NaN too
+                if out.size and (first is None or out[0] < first[0]):
+                    first = (out[0], k, r_m[out[0]])
+            if first is not None:
+                i, k, r = first
+                self._diverged(self.labels[k].rsplit("_", 1)[0], float(r), float(t_y[i]))
         names = list(self.model.stations)
         _, rows = station_matrix(self.model, names)
         d = rows @ (self.red.T @ (np.asarray(q, float) - self.q_static))
