@@ -53,7 +53,7 @@ def centrifugal_gap(p: CRBParams, omega: float) -> float:
                             p.contact_stiffness * (p.roller_length / p.slices) ** (8.0 / 9.0), p.slices)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _centrifugal_gap(omega, cage_ratio, roller_mass, pitch_diameter, kslice, nslice):
     wc = cage_ratio * omega
     qc = 0.5 * roller_mass * pitch_diameter * wc * wc
@@ -63,7 +63,7 @@ def _centrifugal_gap(omega, cage_ratio, roller_mass, pitch_diameter, kslice, nsl
     return (qc / (nslice * kslice)) ** 0.9
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, defect, out_f, out_J):
     """Restoring force/moment on the inner ring (out_f, 4) and ∂f/∂x (out_J, 4×4).
 
@@ -144,7 +144,7 @@ def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, ksli
 NO_DEFECT = np.zeros(5)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def crb_force(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, out_f, out_J):
     """:func:`crb_force_at` of the healthy bearing (no defect)."""
     return crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, kslice, NO_DEFECT, out_f,

@@ -34,7 +34,7 @@ BETA = 0.25
 GAMMA = 0.5
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _speed(t, tk, wk, thk):
     """Ω (rad/s), dΩ/dt and θ (rad) at time t on a piecewise-linear speed profile."""
     n = tk.shape[0]
@@ -55,7 +55,7 @@ def _speed(t, tk, wk, thk):
     return wk[lo] + al * dt, al, thk[lo] + wk[lo] * dt + 0.5 * al * dt * dt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _add_load(t, tk, wk, thk, base, By, Bz, U, ph, LD, out):
     """out = base + Σ_u (F_y,u B_y,u + F_z,u B_z,u) over the load entries u, each at the
     angle α = n_u θ + φ_u (n_u = LD[u, 0], 1 for an unbalance): the unbalance force
@@ -78,7 +78,7 @@ def _add_load(t, tk, wk, thk, base, By, Bz, U, ph, LD, out):
     return w, th
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _factor(h, M, K, D, P, Fg, By, Bz):
     """S = (K + a₀M + a₁D)⁻¹ and the products the step needs: SPᵀ, W = P S Pᵀ, [SM | SD],
     S·Fg and S·B of each unbalance direction (so the load costs O(n) per step)."""
@@ -95,7 +95,7 @@ def _factor(h, M, K, D, P, Fg, By, Bz):
     return (S, SP, W, SMD, S @ Fg, By @ S.T, Bz @ S.T)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve4(A, b, out):
     """out = A⁻¹ b for a 4×4 A (Gaussian elimination, partial pivoting; A and b are
     overwritten): the bearing's Newton system, without LAPACK's call overhead."""
@@ -123,10 +123,10 @@ def _solve4(A, b, out):
         out[i] = acc / A[i, i]
 
 
-@njit(cache=True)
-def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
+@njit(cache=True, error_model="numpy")
+def _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
-          Br, rub, defect, qn, vn, an, f, J, FR, fg):
+          Br, rub, defect, qn, vn, an, f, J, FR, PR, fg):
     """One Newmark step of length h to time t1, with the CRB law if ``use_crb`` (else the
     bearing is open) and the rub contact when ``rub[0]`` > 0 (:func:`_rub_load`).
     ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch. ``fg``: a guess of the
@@ -145,9 +145,9 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     for i in range(n):
         FR[i] = a0 * q[i] + a2 * v[i] + a3 * a[i]      # FR: scratch for the stacked predictor
         FR[n + i] = a1 * q[i] + a4 * v[i] + a5 * a[i]
-    pred = np.dot(SMD, FR)          # BLAS: vectorised, and the same sums however inlined
+    np.dot(SMD, FR, PR)             # BLAS: vectorised, and the same sums however inlined
     for i in range(n):
-        qn[i] += pred[i]
+        qn[i] += PR[i]
     in_rub = 0
     if rub[0] > 0.0:
         in_rub = _rub_load(h, q, v, a, w, S, Br, rub, qn, FR)
@@ -160,21 +160,19 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
         A = J[4:8]
         xlin, x, rel, xd, x0, xv0, xa0, dx, r = J[8], J[9], J[10], J[11], J[12], J[13], J[14], J[15], J[16]
         # Newmark: ẋ₁ = a₁(x₁ − x₀) − a₄ẋ₀ − a₅ẍ₀, linear in x₁
+        # x = P q as Σ_k Pᵀ[k] q[k]: four lanes at once (vectorised), each summed in k order
         for i in range(4):
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            s3 = 0.0
-            for k in range(n):
-                s0 += P[i, k] * qn[k]
-                s1 += P[i, k] * q[k]
-                s2 += P[i, k] * v[k]
-                s3 += P[i, k] * a[k]
-            xlin[i] = s0
-            x0[i] = s1
-            xv0[i] = s2
-            xa0[i] = s3
+            xlin[i] = 0.0
+            x0[i] = 0.0
+            xv0[i] = 0.0
+            xa0[i] = 0.0
             dx[i] = 0.0
+        for k in range(n):
+            for i in range(4):
+                xlin[i] += PT[k, i] * qn[k]
+                x0[i] += PT[k, i] * q[k]
+                xv0[i] += PT[k, i] * v[k]
+                xa0[i] += PT[k, i] * a[k]
         guessed = fg[0] != 0.0 or fg[1] != 0.0 or fg[2] != 0.0 or fg[3] != 0.0
         for i in range(4):
             acc = xlin[i]
@@ -243,7 +241,7 @@ def _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
     return g, iters, th, in_rub
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rub_load(h, q, v, a, w, S, Br, rub, qn, F):
     """Rotor–stator rub as a penalty contact with Coulomb friction, added to the step's
     linear solution qn as the response S Brᵀ f of its force. ``Br`` (2 × n) reads the radial
@@ -268,7 +266,7 @@ def _rub_load(h, q, v, a, w, S, Br, rub, qn, F):
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rub_force(q, v, a, h, w, Br, rub, F):
     """The rub's generalised force (into F, length n) at the state q + h v + h²/2 a,
     v + h a (h = 0: at q, v); returns 1 in contact, else 0 (F untouched)."""
@@ -300,7 +298,7 @@ def _rub_force(q, v, a, h, w, Br, rub, F):
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hermite(sm, h, y0, d0, y1, d1, out):
     """out = the cubic Hermite interpolant of (y, dy/dt) over a step of length h at the
     fraction sm."""
@@ -314,7 +312,7 @@ def _hermite(sm, h, y0, d0, y1, d1, out):
         out[i] = h00 * y0[i] + h10 * d0[i] + h01 * y1[i] + h11 * d1[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _eom_acc(t, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F, R, out):
     """The acceleration the equation of motion gives at (t, q, v) with the bearing force f:
     out = M⁻¹ (F(t) + Pᵀ f + f_rub(q, v) − D v − K q). F, R: scratch (length n)."""
@@ -337,13 +335,13 @@ def _eom_acc(t, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, 
         out[i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _c_eff(w, clearance, cage_ratio, centr):
     """Clearance plus the centrifugal gap; centr = (roller mass, d_m, K Δl^(8/9), slices)."""
     return clearance + _centrifugal_gap(w, cage_ratio, centr[0], centr[1], centr[2], centr[3])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio, clearance, centr,
                nroll, xk, h2, kslice, defect, f, J, xs, zero4):
     """The event function at the fraction sm of a trial step, on the cubic Hermite
@@ -356,21 +354,22 @@ def _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
                 nroll, xk, h2, kslice, defect, f, J)
 
 
-@njit(cache=True)
-def _law_at(qv, vv, damp, t, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
+@njit(cache=True, error_model="numpy")
+def _law_at(qv, vv, damp, t, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
             centr, defect, f, J, rel, xd):
     """The bearing law at the reduced state (qv, vv) at time t: force into f (slice damping
     ``damp``, 0 for the event function alone), returns g. rel, xd: scratch (4)."""
     n = qv.shape[0]
     w, _, th = _speed(t, tk, wk, thk)
     for i in range(4):
-        sq = 0.0
-        sv = 0.0
-        for k in range(n):
-            sq += P[i, k] * qv[k]
-            sv += P[i, k] * vv[k]
-        rel[i] = sq - xoff[i]
-        xd[i] = sv
+        rel[i] = 0.0
+        xd[i] = 0.0
+    for k in range(n):
+        for i in range(4):
+            rel[i] += PT[k, i] * qv[k]
+            xd[i] += PT[k, i] * vv[k]
+    for i in range(4):
+        rel[i] -= xoff[i]
     return _crb(rel, xd, damp, 0.0, cage0 + cage_ratio * th, _c_eff(w, clearance, cage_ratio, centr),
                 nroll, xk, h2, kslice, defect, f, J)
 
@@ -390,7 +389,7 @@ EXACT_SPLIT_OMEGA_H = 2.0
 MIN_SPLIT = 1e-2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, Bz, U, ph, LD,
         nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb, method, omega_tol,
         t0, progress, ev_t, resume, Br, rub, defect):
@@ -442,7 +441,10 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     F = np.zeros(n)
     R = np.zeros(n)
     FR = np.zeros(2 * n)    # the step's scratch
+    PR = np.zeros(n)
     Minv = np.linalg.inv(M)
+    PT = np.ascontiguousarray(P.T)   # the projections of the hot loop, one row per DOF
+    OT = np.ascontiguousarray(O.T)
     w0, _, th0 = _speed(t0, tk, wk, thk)
     w_fact = w0
     step0 = 0
@@ -458,7 +460,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         D = C + w0 * G
         g_prev = -1.0
         if use_crb:
-            g_prev = _law_at(q, v, 0.0, t0, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+            g_prev = _law_at(q, v, 0.0, t0, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
                              cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
         a = np.zeros(n)
         _eom_acc(t0, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F, R, a)
@@ -477,12 +479,12 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
             stats[2] += 1
         in0 = g_prev > 0.0
         law0 = use_crb and (in0 or method == IMPLICIT)
-        g, it, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
+        g, it, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, law0,
-                             Br, rub, defect, qn, vn, an, f, J, FR, fprev)
+                             Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
         stats[1] += it
         if use_crb and not law0:
-            g = _law_at(qn, qn, 0.0, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
+            g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
                         cage0, centr, defect, f, J, rel4, xd4)
             for i in range(4):
                 f[i] = 0.0
@@ -535,20 +537,20 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                         fac1 = _factor(tau, M, K, D, P, Fg, By, Bz)
                         fac2 = _factor(h - tau, M, K, D, P, Fg, By, Bz)
                         stats[2] += 2
-                        _, it2, _, rb = _step(tau, q, v, a, t + tau, fac1, P, xoff, tk, wk, thk, U, ph, LD,
+                        _, it2, _, rb = _step(tau, q, v, a, t + tau, fac1, PT, xoff, tk, wk, thk, U, ph, LD,
                                               nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
-                                              damp, in0, Br, rub, defect, q1, v1, acc1, f, J, FR, fprev)
+                                              damp, in0, Br, rub, defect, q1, v1, acc1, f, J, FR, PR, fprev)
                         stats[1] += it2
                         law = not in0
                         for _ in range(2):
-                            g, it2, _, rb = _step(h - tau, q1, v1, acc1, t1, fac2, P, xoff, tk, wk, thk, U,
+                            g, it2, _, rb = _step(h - tau, q1, v1, acc1, t1, fac2, PT, xoff, tk, wk, thk, U,
                                                   ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
                                                   centr, damp, law, Br, rub, defect, qn, vn, an, f, J, FR,
-                                                  fprev)
+                                                  PR, fprev)
                             stats[1] += it2
                             if law:
                                 break
-                            g = _law_at(qn, qn, 0.0, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice,
+                            g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice,
                                         clearance, cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
                             for i in range(4):
                                 f[i] = 0.0
@@ -569,14 +571,14 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                         # h − τ would need its own factorisation, ~16 µs, at every event)
                         law = not in0
                         for _ in range(2):
-                            _, it2, _, rb = _step(h, q1, v1, acc1, t + tau + h, fac, P, xoff, tk, wk, thk, U,
+                            _, it2, _, rb = _step(h, q1, v1, acc1, t + tau + h, fac, PT, xoff, tk, wk, thk, U,
                                                   ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
                                                   centr, damp, law, Br, rub, defect, q2, v2, acc2, f, J, FR,
-                                                  fprev)
+                                                  PR, fprev)
                             stats[1] += it2
                             _hermite(1.0 - tau / h, h, q1, v1, q2, v2, qn)
                             _hermite(1.0 - tau / h, h, v1, acc1, v2, acc2, vn)
-                            g = _law_at(qn, vn, damp, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice,
+                            g = _law_at(qn, vn, damp, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice,
                                         clearance, cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
                             if law or g <= 0.0:
                                 break
@@ -590,20 +592,20 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                                  R, an)
                     else:
                         # the state changed right at the step start: the whole step in the new state
-                        g, it2, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
+                        g, it2, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
                                               nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp,
-                                              not in0, Br, rub, defect, qn, vn, an, f, J, FR, fprev)
+                                              not in0, Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
                         stats[1] += it2
                         if in0:
-                            g = _law_at(qn, qn, 0.0, t1, P, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                            g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
                                         cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
                             for i in range(4):
                                 f[i] = 0.0
                             if g > 0.0:
-                                g, it3, _, rb = _step(h, q, v, a, t1, fac, P, xoff, tk, wk, thk, U, ph, LD,
+                                g, it3, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
                                                       nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
                                                       centr, damp, True, Br, rub, defect, qn, vn, an, f, J,
-                                                      FR, fprev)
+                                                      FR, PR, fprev)
                                 stats[1] += it3
                 # else: the event sits at the step end; the next step starts in the new state
             if n_ev < ev_t.shape[0]:
@@ -617,16 +619,14 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         for i in range(4):
             fprev[i] = f[i]
         if (step + 1) % decim == 0 and k_out < nout:
+            # Y = O q as Σ_i Oᵀ[i] q[i]: every station at once (vectorised), each in i order
             for r in range(no):
-                sy = 0.0
-                for i in range(n):
-                    sy += O[r, i] * q[i]
-                Y[k_out, r] = sy
-            for r in range(no):
-                sv = 0.0
-                for i in range(n):
-                    sv += O[r, i] * v[i]
-                V[k_out, r] = sv
+                Y[k_out, r] = 0.0
+                V[k_out, r] = 0.0
+            for i in range(n):
+                for r in range(no):
+                    Y[k_out, r] += OT[i, r] * q[i]
+                    V[k_out, r] += OT[i, r] * v[i]
             contact[k_out] = 1 if g > 0.0 else 0
             FB[k_out, 0] = f[0]
             FB[k_out, 1] = f[1]
