@@ -247,19 +247,15 @@ class _Track:
 
     def channel(self, name: str, start_ns: int, engineering: bool) -> Channel:
         values = self.values[self.lo:self.hi]
-        if engineering:
-            for c in self.cals:
-                if c.sensitivity_v_per_unit == 0:
-                    raise ValueError(f"input: calibration: sensitivity_v_per_unit is 0 on channel '{name}'")
-            received = np.isfinite(values)               # gaps stay NaN; samples must stay finite
-            with np.errstate(over="ignore", invalid="ignore"):
+        if engineering:                                  # gaps stay NaN; samples must stay finite
+            try:
                 if len(self.cals) == 1:
-                    _to_units(values, self.cals[0])
+                    wire.counts_to_units(values, self.cals[0], name)
                 else:   # recalibrated during the log: block by block
                     for i, n, k in self.placed:
-                        _to_units(self.values[i:i + n], self.cals[k])
-            if not np.all(np.isfinite(values[received])):
-                raise ValueError(f"input: calibration: channel '{name}' converts to non-finite values")
+                        wire.counts_to_units(self.values[i:i + n], self.cals[k], name)
+            except ValueError as e:
+                raise ValueError(f"input: {e}") from None
         seqs = sorted(set(self.seqs))
         missing = int(sum(b - a - 1 for a, b in zip(seqs, seqs[1:])))
         first_ns = self.origin + int(round((self.lo - self.shift) / self.fs * 1e9))
@@ -322,13 +318,6 @@ def _load(lf: LogFiles, channels: Sequence[str] | None, engineering: bool) -> Lo
     return Log(start_ns=start_ns, channels=out, speed_t_s=(sp[:, 0] - start_ns) / 1e9,
                speed_rpm=sp[:, 1], keyphasor_s=(np.sort(np.array(pulses, np.int64)) - start_ns) / 1e9,
                truth=tr, status=status, meta=lf.rig_meta(), files=lf.paths)
-
-
-def _to_units(x: np.ndarray, c: pb.Calibration) -> None:
-    """In place: counts → engineering units, as ``wire.block_values`` does."""
-    x *= c.volts_per_count
-    x -= c.offset_v
-    x /= c.sensitivity_v_per_unit
 
 
 def iter_messages(paths: str | Path | Sequence[str | Path]):

@@ -127,21 +127,28 @@ def sample_block(channel: str, cal: pb.Calibration, t0_ns: int, fs_hz: float, se
     return m.SerializeToString()
 
 
-def block_values(m: pb.SampleBlock, *, engineering: bool = True) -> np.ndarray:
-    """A SampleBlock's samples as float64: engineering units (default) or raw counts."""
-    counts = np.array(m.counts, np.float64)
-    if not engineering:
-        return counts
-    c = m.calibration
+def counts_to_units(x: np.ndarray, c: pb.Calibration, channel: str) -> np.ndarray:
+    """In place: counts (float64) → engineering units, ``(x · volts_per_count − offset_v) /
+    sensitivity_v_per_unit``; NaN (a gap) stays NaN. Refuses, naming ``channel``, a zero
+    sensitivity and a calibration that turns a finite count into inf or NaN."""
     if c.sensitivity_v_per_unit == 0:
-        raise ValueError(f"calibration: sensitivity_v_per_unit is 0 on channel '{m.channel}'")
+        raise ValueError(f"calibration: sensitivity_v_per_unit is 0 on channel '{channel}'")
+    received = np.isfinite(x)
     with np.errstate(over="ignore", invalid="ignore"):
-        x = (counts * c.volts_per_count - c.offset_v) / c.sensitivity_v_per_unit
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"calibration: channel '{m.channel}' converts to non-finite values "
+        x *= c.volts_per_count
+        x -= c.offset_v
+        x /= c.sensitivity_v_per_unit
+    if not np.all(np.isfinite(x[received])):
+        raise ValueError(f"calibration: channel '{channel}' converts to non-finite values "
                          f"(volts_per_count {c.volts_per_count:g}, offset_v {c.offset_v:g}, "
                          f"sensitivity_v_per_unit {c.sensitivity_v_per_unit:g})")
     return x
+
+
+def block_values(m: pb.SampleBlock, *, engineering: bool = True) -> np.ndarray:
+    """A SampleBlock's samples as float64: engineering units (default) or raw counts."""
+    counts = np.array(m.counts, np.float64)
+    return counts_to_units(counts, m.calibration, m.channel) if engineering else counts
 
 
 @dataclass(frozen=True)
