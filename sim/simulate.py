@@ -262,6 +262,9 @@ class Simulator:
         split); default from ``sim.event_function``. ``q0``/``v0``:
         reduced initial state (default: static equilibrium at rest). ``progress(frac)`` is
         called from the caller's thread while the integration runs."""
+        if int(decim) != decim or decim < 1:
+            # the kernel runs under numpy's error model: a zero would not raise there
+            raise ValueError(f"decim must be an integer >= 1 (got {decim!r})")
         fs, tk, wk, thk, call = self._setup(profile, fs, method, settle)
         h = 1.0 / fs
         duration = float(profile.t[-1] - profile.t[0])

@@ -133,3 +133,18 @@ def test_the_unreduced_model_splits_exactly_and_agrees_with_the_reduced_one(monk
     monkeypatch.setattr(integrate, "EXACT_SPLIT_OMEGA_H", np.inf)   # the interpolating split
     with pytest.raises(Diverged):
         full.run(Profile.constant(rpm, 0.2))
+
+
+def test_decimated_outputs_are_every_nth_step_and_a_zero_decimation_is_refused():
+    from sim.simulate import Profile, Simulator
+
+    sim = Simulator(load_config())
+    full = sim.run(Profile.constant(3000, 0.02))
+    every3 = sim.run(Profile.constant(3000, 0.02), decim=3)
+    assert len(every3.t) == len(full.t) // 3
+    np.testing.assert_array_equal(every3.y["disk2_y"], full.y["disk2_y"][2::3][:len(every3.t)])
+    np.testing.assert_allclose(every3.t, full.t[2::3][:len(every3.t)])
+    # the kernel runs under numpy's error model, where a modulo by zero would not raise
+    for bad in (0, -1, 1.5):
+        with pytest.raises(ValueError, match="decim"):
+            sim.run(Profile.constant(3000, 0.01), decim=bad)
