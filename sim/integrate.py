@@ -124,6 +124,17 @@ def _solve4(A, b, out):
 
 
 @njit(cache=True, error_model="numpy")
+def _project(PT, q, out):
+    """out = P q, summed as Σ_k Pᵀ[k] q[k]: every lane at once (the compiler vectorises it
+    without fastmath), each lane's sum in k order, as a row-by-row dot product would."""
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    for k in range(q.shape[0]):
+        for i in range(out.shape[0]):
+            out[i] += PT[k, i] * q[k]
+
+
+@njit(cache=True, error_model="numpy")
 def _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
           nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
           Br, rub, defect, qn, vn, an, f, J, FR, PR, fg):
@@ -160,19 +171,12 @@ def _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
         A = J[4:8]
         xlin, x, rel, xd, x0, xv0, xa0, dx, r = J[8], J[9], J[10], J[11], J[12], J[13], J[14], J[15], J[16]
         # Newmark: ẋ₁ = a₁(x₁ − x₀) − a₄ẋ₀ − a₅ẍ₀, linear in x₁
-        # x = P q as Σ_k Pᵀ[k] q[k]: four lanes at once (vectorised), each summed in k order
+        _project(PT, qn, xlin)
+        _project(PT, q, x0)
+        _project(PT, v, xv0)
+        _project(PT, a, xa0)
         for i in range(4):
-            xlin[i] = 0.0
-            x0[i] = 0.0
-            xv0[i] = 0.0
-            xa0[i] = 0.0
             dx[i] = 0.0
-        for k in range(n):
-            for i in range(4):
-                xlin[i] += PT[k, i] * qn[k]
-                x0[i] += PT[k, i] * q[k]
-                xv0[i] += PT[k, i] * v[k]
-                xa0[i] += PT[k, i] * a[k]
         guessed = fg[0] != 0.0 or fg[1] != 0.0 or fg[2] != 0.0 or fg[3] != 0.0
         for i in range(4):
             acc = xlin[i]
@@ -359,15 +363,9 @@ def _law_at(qv, vv, damp, t, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clear
             centr, defect, f, J, rel, xd):
     """The bearing law at the reduced state (qv, vv) at time t: force into f (slice damping
     ``damp``, 0 for the event function alone), returns g. rel, xd: scratch (4)."""
-    n = qv.shape[0]
     w, _, th = _speed(t, tk, wk, thk)
-    for i in range(4):
-        rel[i] = 0.0
-        xd[i] = 0.0
-    for k in range(n):
-        for i in range(4):
-            rel[i] += PT[k, i] * qv[k]
-            xd[i] += PT[k, i] * vv[k]
+    _project(PT, qv, rel)
+    _project(PT, vv, xd)
     for i in range(4):
         rel[i] -= xoff[i]
     return _crb(rel, xd, damp, 0.0, cage0 + cage_ratio * th, _c_eff(w, clearance, cage_ratio, centr),
