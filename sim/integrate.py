@@ -123,7 +123,7 @@ def _solve4(A, b, out):
         out[i] = acc / A[i, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _project(PT, q, out):
     """out = P q, summed as Σ_k Pᵀ[k] q[k]: every lane at once (the compiler vectorises it
     without fastmath), each lane's sum in k order, as a row-by-row dot product would."""
