@@ -365,7 +365,8 @@ def _law_at(qv, vv, damp, t, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clear
     ``damp``, 0 for the event function alone), returns g. rel, xd: scratch (4)."""
     w, _, th = _speed(t, tk, wk, thk)
     _project(PT, qv, rel)
-    _project(PT, vv, xd)
+    if damp > 0.0:                  # the law reads the velocity only for its slice damping
+        _project(PT, vv, xd)
     for i in range(4):
         rel[i] -= xoff[i]
     return _crb(rel, xd, damp, 0.0, cage0 + cage_ratio * th, _c_eff(w, clearance, cage_ratio, centr),
@@ -617,14 +618,8 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         for i in range(4):
             fprev[i] = f[i]
         if (step + 1) % decim == 0 and k_out < nout:
-            # Y = O q as Σ_i Oᵀ[i] q[i]: every station at once (vectorised), each in i order
-            for r in range(no):
-                Y[k_out, r] = 0.0
-                V[k_out, r] = 0.0
-            for i in range(n):
-                for r in range(no):
-                    Y[k_out, r] += OT[i, r] * q[i]
-                    V[k_out, r] += OT[i, r] * v[i]
+            _project(OT, q, Y[k_out])
+            _project(OT, v, V[k_out])
             contact[k_out] = 1 if g > 0.0 else 0
             FB[k_out, 0] = f[0]
             FB[k_out, 1] = f[1]
