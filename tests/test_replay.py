@@ -199,7 +199,12 @@ def test_a_recorder_given_a_replay_with_a_hole_counts_only_what_precedes_it_and_
                 pubs[m.topic].put(m.data, attachment=mark)
 
         def counts() -> dict[str, int]:
-            (answer,) = received(s, timeout_s=2.0).values()
+            # asked again when no answer came in time, as the replayer's catch-up does (on a
+            # loaded host one query in a few runs went unanswered for 2 s)
+            deadline = time.monotonic() + 10.0
+            while not (answers := received(s, timeout_s=2.0)) and time.monotonic() < deadline:
+                pass
+            (answer,) = answers.values()
             return answer["received"]
 
         put(1, 20)
