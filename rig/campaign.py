@@ -389,7 +389,7 @@ def execute(task: Task | dict) -> dict:
                    onset_s=min((f["onset_s"] for f in faults), default=None),
                    rpm_mean=60.0 * f_r, duration_s=float(src.duration_s), detections=det)
     except Exception as e:  # noqa: BLE001 - recorded in the run's result
-        out["error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
+        out["error"] = f"{type(e).__name__}: {' '.join(str(e).removeprefix('input:').split())}"
     out["wall_s"] = time.perf_counter() - t_wall
     return out
 

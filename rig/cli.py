@@ -7,11 +7,12 @@ import importlib
 import math
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rig.config import ConfigError, load_config
+from rig.config import ConfigError, cannot_read, check_speeds, load_config, os_reason
 
 
 class UsageError(ValueError):
@@ -21,8 +22,20 @@ class UsageError(ValueError):
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``rig`` command; returns the exit code."""
     args = _parser().parse_args(argv)
+    with warnings.catch_warnings():
+        warnings.showwarning = _warning_line
+        return _main(args)
+
+
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning as one line for the user: what it says, not where in our code."""
+    print(f"rig: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def _main(args: argparse.Namespace) -> int:
     try:
         config = args.config if args.config is not None else args.top_config
+        _readable(config, "--config")
         cfg = load_config(config, [*args.top_set, *args.set])
         return int(args.handler(cfg, args))
     except (ConfigError, UsageError) as e:  # before ValueError: both are ValueErrors
@@ -35,8 +48,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _error(str(e))
         return _internal(e)
     except OSError as e:
-        where = f": '{e.filename}'" if e.filename else ""
-        print(f"rig: error: {e.strerror or e}{where}", file=sys.stderr)
+        where = f"'{e.filename}': " if e.filename else ""
+        print(f"rig: error: {where}{os_reason(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("rig: interrupted", file=sys.stderr)
@@ -207,7 +220,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _modal(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     json_path = _output(args.json, "--json")
-    plot_path = _output(args.plot, "--plot")
+    plot_path = _image(args.plot, "--plot")
     commands = importlib.import_module("rig.commands")
     return commands.modal(cfg, json_path=json_path, plot_path=plot_path)
 
@@ -217,9 +230,7 @@ def _simulate(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError("one of --rpm, --ramp or --scenario is required")
     if args.scenario is None and args.duration is None:
         raise UsageError("--duration is required (or give --scenario)")
-    ramp = _ramp(args.ramp) if args.ramp is not None else None
-    if args.rpm is not None:
-        _nonneg(args.rpm, "--rpm")
+    ramp = _speeds(cfg, args.rpm, args.ramp)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
     if args.fs is not None and not (math.isfinite(args.fs) and args.fs > 0):
@@ -259,21 +270,19 @@ def _run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         if record is not None and record.suffix.lower() != ".mcap":
             raise UsageError(f"--record must end in .mcap (got '{args.record}')")
         _readable(args.zenoh_config, "--zenoh-config")
-        if args.rpm is not None:
-            _nonneg(args.rpm, "--rpm")
+        ramp = _speeds(cfg, args.rpm, args.ramp)
         return importlib.import_module("rig.scenario").run_command(
-            cfg, args.scenario, rpm=args.rpm, ramp=_ramp(args.ramp) if args.ramp else None,
+            cfg, args.scenario, rpm=args.rpm, ramp=ramp,
             duration=args.duration, rig_id=cfg["rig"]["id"], speed_factor=args.speed_factor,
             record=record, zenoh_config=args.zenoh_config, view=args.view)
     if args.rpm is not None or args.ramp is not None:
         if args.duration is None:
             raise UsageError("--duration is needed with --rpm or --ramp")
-        if args.rpm is not None:
-            _nonneg(args.rpm, "--rpm")
+        ramp = _speeds(cfg, args.rpm, args.ramp)
+        if ramp is None:
             profile = Profile.constant(args.rpm, args.duration)
         else:
-            a, b = _ramp(args.ramp)
-            profile = Profile.ramp(a, b, args.duration)
+            profile = Profile.ramp(*ramp, args.duration)
     else:
         profile = nodes.cut(nodes.default_profile(cfg), args.duration)
     record = _output(args.record, "--record")
@@ -321,6 +330,8 @@ def _replay(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--keys must be a key expression under rig/ (got '{args.keys}')")
     if not (math.isfinite(args.wait_subscribers) and args.wait_subscribers >= 0):
         raise UsageError(f"--wait-subscribers must be >= 0 s (got {args.wait_subscribers})")
+    for f in args.files:
+        _readable(f, "FILE")
     _readable(args.zenoh_config, "--zenoh-config")
     nodes = importlib.import_module("rig.nodes")
     return nodes.replay(cfg, files=[Path(f) for f in args.files], options=options,
@@ -331,6 +342,8 @@ def _replay(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 def _export(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     if args.to == "parquet":
         raise UsageError("--to parquet: not available (it would need pyarrow); use npz or csv")
+    for f in args.files:
+        _readable(f, "FILE")
     out = _output(args.out, "--out") if args.out else Path(args.files[0]).with_suffix("." + args.to)
     if out.suffix.lower() != "." + args.to:
         raise UsageError(f"--out must end in .{args.to} for --to {args.to} (got '{out}')")
@@ -344,6 +357,7 @@ def _export(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 
 def _recover(cfg: dict[str, Any], args: argparse.Namespace) -> int:
+    _readable(args.input, "IN")
     out = _output(args.output, "OUT")
     if out.suffix.lower() != ".mcap":
         raise UsageError(f"OUT must end in .mcap (got '{args.output}')")
@@ -383,22 +397,27 @@ def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
                            zenoh_config=args.zenoh_config)
 
 
-def _ramp(text: str) -> tuple[float, float]:
-    a, sep, b = text.partition(":")
+def _speeds(cfg: dict[str, Any], rpm: float | None, ramp: str | None) -> tuple[float, float] | None:
+    """``--rpm`` checked against the model's speed range, ``--ramp A:B`` parsed and checked."""
+    if rpm is not None:
+        check_speeds(cfg, [rpm], "--rpm", constant=True)
+    if ramp is None:
+        return None
+    a, sep, b = ramp.partition(":")
     try:
-        ramp = (float(a), float(b))
+        speeds = (float(a), float(b))
     except ValueError:
-        ramp = None
-    if not sep or ramp is None:
-        raise UsageError(f"--ramp must be A:B in rpm, e.g. 0:7000 (got '{text}')")
-    for v in ramp:
-        _nonneg(v, "--ramp")
-    return ramp
+        speeds = None
+    if not sep or speeds is None:
+        raise UsageError(f"--ramp must be A:B in rpm, e.g. 0:7000 (got '{ramp}')")
+    check_speeds(cfg, speeds, "--ramp")
+    return speeds
 
 
 def _readable(path: str | None, flag: str) -> None:
-    if path is not None and not Path(path).is_file():
-        raise UsageError(f"{flag}: file not found: '{path}'")
+    """An input file that can be read, else the one wording of every command."""
+    if path is not None and (why := cannot_read(path)):
+        raise UsageError(f"{flag}: cannot read '{path}': {why}")
 
 
 def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
@@ -421,6 +440,7 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
                                    hop_s=args.hop, params=params, channels=channels)
     if args.file is None:
         raise UsageError("diagnose needs FILE (.mcap, .npz, .csv) or --live")
+    _readable(args.file, "FILE")
     return diagnose.command(cfg, args.file, json_out=args.json, window_s=args.window, channels=channels,
                             plots_dir=args.plots, band=args.band, locked_orders=args.locked_orders,
                             pfa=args.pfa, f_m_hz=args.f_m)
@@ -447,11 +467,6 @@ def _lower_priority(n: int) -> None:
         os.nice(n)
 
 
-def _nonneg(v: float, flag: str) -> None:
-    if not (math.isfinite(v) and v >= 0):
-        raise UsageError(f"{flag} must be >= 0 rpm (got {v})")
-
-
 def _output(path: str | None, flag: str) -> Path | None:
     """An output path whose directory exists."""
     if path is None:
@@ -459,6 +474,20 @@ def _output(path: str | None, flag: str) -> Path | None:
     p = Path(path)
     if not p.name or not p.parent.is_dir():
         raise UsageError(f"{flag}: directory does not exist for '{path}'")
+    return p
+
+
+def _image(path: str | None, flag: str) -> Path | None:
+    """An output image path whose directory exists and whose suffix matplotlib can write."""
+    p = _output(path, flag)
+    if p is None:
+        return None
+    from matplotlib.figure import Figure
+
+    kinds = Figure().canvas.get_supported_filetypes()
+    if p.suffix.lower().lstrip(".") not in kinds:
+        raise UsageError(f"{flag} must end in an image format ({', '.join('.' + k for k in sorted(kinds))}; "
+                         f"got '{path}')")
     return p
 
 

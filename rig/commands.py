@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+
+def quoted(path: str | Path) -> str:
+    """A path as a shell would need it typed (quoted when it holds spaces or the like), so
+    that a printed "wrote ..." can be pasted into the next command."""
+    return shlex.quote(str(path))
 
 
 def _progress(label: str):
@@ -54,12 +61,12 @@ def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = 
     }
     if json_path is not None:
         Path(json_path).write_text(json.dumps(doc, indent=1))
-        print(f"wrote {json_path}")
-    plot_path = Path("campbell.png") if plot_path is None else Path(plot_path)
-    from rig.plots import campbell_plot
+        print(f"wrote {quoted(json_path)}")
+    if plot_path is not None:
+        from rig.plots import campbell_plot
 
-    campbell_plot(camp, crit, f_st0, plot_path)
-    print(f"wrote {plot_path}")
+        campbell_plot(camp, crit, f_st0, Path(plot_path))
+        print(f"wrote {quoted(plot_path)}")
     return 0
 
 
@@ -67,6 +74,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
              duration: float, fs: float | None = None, out: Path, rig_id: str = "virtual") -> int:
     """Offline run as fast as possible: NPZ with the keys of DESIGN.md, or the MCAP file
     the live rig's recorder would write."""
+    from rig.config import check_sample_rate
     from sim.calibrate import result_ratios
     from sim.simulate import Profile, Simulator
 
@@ -89,6 +97,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     t0 = time.perf_counter()
     sim = Simulator(cfg)
     t_build = time.perf_counter() - t0
+    check_sample_rate(float(fs or cfg["sim"]["fs"]), sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
     show = _progress("simulate")
     res = sim.run(profile, fs=fs, settle=float(cfg["sim"]["settle"]),
                   progress=lambda f: show(f, duration))

@@ -64,7 +64,7 @@ _BOUNDS: tuple[tuple[str, str, float], ...] = (
     ("stator.frame*.modal_mass", ">=", 0), ("stator.frame*.stiffness", ">=", 0),
     ("stator.frame*.stiffness_scale", ">", 0),
     ("damping.ratio", ">=", 0), ("damping.f1", ">", 0), ("gravity.g", ">=", 0),
-    ("sim.fs", ">", 0), ("sim.modes", ">=", 0), ("daq.sample_rate", ">", 0),
+    ("sim.fs", ">", 0), ("sim.modes", ">=", 0), ("sim.max_rpm", ">", 0), ("daq.sample_rate", ">", 0),
     ("run.rpm_low", ">=", 0), ("run.rpm_high", ">=", 0), ("run.ramp_up_s", ">", 0),
     ("run.ramp_down_s", ">=", 0), ("run.block_s", ">", 0),
     ("sensors.probe.sensitivity", ">", 0), ("sensors.probe.gap_voltage", "<", 0),
@@ -133,14 +133,40 @@ def read_toml(path: str | Path, what: str = "config file",
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
-    except FileNotFoundError:
-        raise error(f"{what} not found: '{path}'") from None
     except OSError as e:
-        raise error(f"cannot read {what} '{path}': {e.strerror}") from None
+        raise error(f"{what}: cannot read '{path}': {os_reason(e)}") from None
     except UnicodeDecodeError:
         raise error(f"{what} '{path}' is not UTF-8 text") from None
     except ValueError as e:  # TOMLDecodeError, or an integer too long to convert
         raise error(f"invalid TOML in {what} '{path}': {_line(str(e))}") from None
+
+
+def cannot_read(path: str | Path) -> str | None:
+    """Why ``path`` cannot be read as a file ("no such file", "it is a directory", ...), or
+    None when it can: the reason every command gives for an input file, in one wording."""
+    p = Path(path)
+    if p.is_dir():
+        return "it is a directory"
+    if not p.exists():
+        return "no such file"
+    if not p.is_file():
+        return "not a regular file"
+    try:
+        with open(p, "rb"):
+            return None
+    except OSError as e:
+        return os_reason(e)
+
+
+def os_reason(e: OSError) -> str:
+    """An OSError's reason in the wording of :func:`cannot_read`."""
+    if isinstance(e, FileNotFoundError):
+        return "no such file"
+    if isinstance(e, IsADirectoryError):
+        return "it is a directory"
+    if isinstance(e, PermissionError):
+        return "permission denied"
+    return (e.strerror or type(e).__name__).lower()
 
 
 def _resolve_modal_file(user: dict[str, Any], base: Path) -> None:
@@ -332,12 +358,33 @@ def _check_values(cfg: dict[str, Any]) -> None:
     if not rid or re.search(r"[/*$?#\s]", rid):
         raise ConfigError(f"rig.id must be a non-empty zenoh key chunk without / * $ ? # "
                           f"or spaces (got {_show(rid)})")
+    for key in ("rpm_low", "rpm_high"):
+        check_speeds(cfg, [cfg["run"][key]], f"run.{key}")
     _check_rotor(cfg)
     _check_supports(cfg)
     _check_stator(cfg)
     if cfg["damping"]["f1"] >= cfg["damping"]["f2"]:
         raise ConfigError(f"damping.f1 must be < damping.f2 (got {_num(cfg['damping']['f1'])}"
                           f" >= {_num(cfg['damping']['f2'])})")
+
+
+def check_speeds(cfg: dict[str, Any], rpm: Sequence[float], what: str, *, constant: bool = False) -> None:
+    """Every speed of a run (rpm) within the model's range, 0..``sim.max_rpm``; a
+    ``constant`` speed above 0. ConfigError naming ``what`` (a flag or a key) otherwise."""
+    top = cfg["sim"]["max_rpm"]
+    for v in rpm:
+        if not (math.isfinite(v) and (v > 0 if constant else v >= 0) and v <= top):
+            low = "> 0" if constant else ">= 0"
+            raise ConfigError(f"{what} must be {low} and <= {_num(top)} rpm (sim.max_rpm, the model's "
+                              f"speed range) (got {_num(v)})")
+
+
+def check_sample_rate(fs_hz: float, cutoff_hz: float, what: str) -> None:
+    """A step that resolves the model: ``fs_hz`` above twice the highest mode the reduction
+    keeps (``cutoff_hz``; none for the unreduced model). ConfigError naming ``what``."""
+    if math.isfinite(cutoff_hz) and not fs_hz > 2.0 * cutoff_hz:
+        raise ConfigError(f"{what} must be > {2.0 * cutoff_hz:.0f} Hz, twice the highest mode the model keeps "
+                          f"({cutoff_hz:.0f} Hz, sim.modes) (got {_num(fs_hz)} Hz)")
 
 
 def _check_rotor(cfg: dict[str, Any]) -> None:
@@ -382,6 +429,7 @@ def _check_supports(cfg: dict[str, Any]) -> None:
         if "support" + name[len("bearing"):] not in cfg:
             raise ConfigError(f"{name} has no matching [support{name[len('bearing'):]}]")
         for small, big in (("roller_diameter", "pitch_diameter"),
+                           ("clearance", "roller_diameter"),     # a gap a roller fits in is no bearing
                            ("inner_diameter", "outer_diameter"),
                            ("inner_raceway_diameter", "outer_raceway_diameter")):
             if b[small] >= b[big]:

@@ -51,7 +51,7 @@ from sensors.faults import SENSOR_FAULTS, SensorFault, sensor_fault_from_dict
 from sim.faults import FAULTS, Fault, apply_to_config, fault_from_dict
 from sim.simulate import Profile
 
-from .config import apply_sets, read_toml
+from .config import apply_sets, check_sample_rate, check_speeds, read_toml
 
 NOISE_KEYS = (("sensors", "probe", "noise_density"), ("sensors", "pickup", "noise_density"),
               ("daq", "probe_noise_floor"), ("daq", "pickup_noise_floor"), ("sensors", "speed", "noise_rpm"))
@@ -297,6 +297,7 @@ def _profile_override(scenario: Scenario, rig: dict, rpm, ramp, duration) -> Pro
             raise ValueError("input: --duration is needed with --rpm or --ramp")
         return Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
     prof = scenario.speed_profile(rig)
+    check_speeds(rig, prof.rpm, f"scenario '{scenario.source}': profile.rpm")
     return with_duration(prof, duration) if duration is not None else prof
 
 
@@ -330,6 +331,7 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
     sim = Simulator(rig)
     sched = FaultSchedule(sim, sc.physics_faults) if sc.physics_faults else None
     fs_used = float(fs or rig["sim"]["fs"])
+    check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
     block = max(1, int(round(float(rig["run"]["block_s"]) * fs_used)))
     t0 = time.perf_counter()
     parts = list(sim.stream(profile, block=block, fs=fs_used, settle=sc.settle_s(rig), faults=sched))

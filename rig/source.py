@@ -30,7 +30,7 @@ from sim.simulate import Profile, Simulator
 
 from . import wire
 from . import wire_pb2 as pb
-from .config import ConfigError
+from .config import ConfigError, check_sample_rate
 
 
 @dataclass
@@ -73,6 +73,7 @@ class RigSource:
                                                 seed=fault_seed)
         self.scenario = scenario
         self.fs_sim = float(cfg["sim"]["fs"])
+        check_sample_rate(self.fs_sim, self.sim.red.cutoff_hz, "sim.fs")
         # probes are gapped with the rotor at rest (installation practice): they read the
         # displacement from the static equilibrium under gravity, not from the bearing axis
         rest_m = dict(zip(self.sim.labels, self.sim.O @ self.sim.q_static))

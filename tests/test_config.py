@@ -160,7 +160,7 @@ def test_user_file_errors(tmp_path, text, key):
 
 
 def test_missing_and_invalid_files(tmp_path):
-    with pytest.raises(ConfigError, match="not found"):
+    with pytest.raises(ConfigError, match="cannot read .*: no such file"):
         load_config(tmp_path / "absent.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[bearing3\nclearance = 1\n")

@@ -183,7 +183,7 @@ def test_subprocess_no_traceback(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rig", "diagnose", str(tmp_path / "gone.csv")],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == f"rig: error: {tmp_path / 'gone.csv'}: no such file"
+    assert r.stderr.strip() == f"rig: error: FILE: cannot read '{tmp_path / 'gone.csv'}': no such file"
 
 
 def test_params_reach_the_detector(tmp_path, record):

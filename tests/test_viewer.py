@@ -293,7 +293,7 @@ def test_ring_returns_windows_ending_at_a_time_and_restarts_after_a_gap():
 @pytest.mark.parametrize("args,msg", [
     (["--save", "x.txt"], "--save must end in .rrd"),
     (["--map-channel", "disk9_v", "--save", "x.rrd"], "--map-channel must be one of"),
-    (["--from", "missing.mcap"], "--from: file not found"),
+    (["--from", "missing.mcap"], "--from: cannot read 'missing.mcap': no such file"),
     (["--fmax", "-1", "--save", "x.rrd"], "--fmax must be > 0"),
     (["--port", "0", "--web"], "--port must be a port"),
 ])
