@@ -87,9 +87,74 @@ class SequenceTracker:
                 self.missing_samples[topic] = self.missing_samples.get(topic, 0) + self.gap_samples
         return gap
 
+    def restart(self, topic: str) -> None:
+        """Forget ``topic``'s last sequence: a new publisher's count starts afresh (no gap)."""
+        self.last.pop(topic, None)
+        self._block.pop(topic, None)
+
     @property
     def total_missing(self) -> int:
         return sum(self.missing.values())
+
+
+class SourceGuard:
+    """One source per topic. Two publishers under one rig id (a second ``rig run`` or a
+    replay beside the live rig) would interleave their blocks under the same keys: the
+    first source heard on a topic keeps it, another one's messages are skipped (counted)
+    until the keeper has been silent for ``quiet_s`` (a publisher restarted, or a new run
+    after it). Sources as ``wire.source_of`` names them. Pure: a clock (s) is passed in."""
+
+    def __init__(self, quiet_s: float = bus.REJOIN_S):
+        self.quiet_s = quiet_s
+        self.skipped = 0
+        self._keeper: dict[str, list] = {}         # topic → [source, last heard]
+
+    def admit(self, topic: str, source: bytes, now: float) -> tuple[bool, bool]:
+        """(write it, the topic changed hands: its sequence starts afresh)."""
+        k = self._keeper.get(topic)
+        if k is None or k[0] == source:
+            self._keeper[topic] = [source, now]
+            return True, False
+        if now - k[1] >= self.quiet_s:
+            self._keeper[topic] = [source, now]
+            return True, True
+        self.skipped += 1
+        return False, False
+
+
+class GapLog:
+    """What the terminal says of sequence gaps: the first gap in full, then at most one
+    line per ``period_s`` summing up those since (a publisher in trouble, or two mixed,
+    would otherwise print a line per block). Pure: a clock (s) is passed in."""
+
+    def __init__(self, period_s: float = 5.0):
+        self.period_s = period_s
+        self._said_at: float | None = None
+        self._gaps = self._messages = self._samples = 0
+        self._topics: set[str] = set()
+
+    def note(self, topic: str, gap: int, seq: int, samples: int | None, now: float) -> str:
+        """A gap of ``gap`` messages before ``seq`` on ``topic``: the line to say now, or ''."""
+        if self._said_at is None:
+            self._said_at = now
+            extra = f" ({samples} samples)" if samples is not None else ""
+            return f"record: gap on {topic}: {gap} message(s) missing before sequence {seq}{extra}"
+        self._gaps += 1
+        self._messages += gap
+        self._samples += samples or 0
+        self._topics.add(topic)
+        return self.due(now)
+
+    def due(self, now: float, *, final: bool = False) -> str:
+        """The summary of the gaps not yet said, once ``period_s`` has passed (or ``final``), else ''."""
+        if not self._gaps or (not final and now - self._said_at < self.period_s):
+            return ""
+        samples = f" ({self._samples} samples)" if self._samples else ""
+        line = (f"record: {self._gaps} more gap(s) in the last {now - self._said_at:.0f} s on {len(self._topics)} "
+                f"topic(s): {self._messages} message(s) missing{samples}")
+        self._said_at, self._gaps, self._messages, self._samples = now, 0, 0, 0
+        self._topics.clear()
+        return line
 
 
 # How long a replay's messages that came after a hole in its order wait for the replay to
@@ -192,6 +257,7 @@ class RecordSummary:
     messages: int = 0
     bytes: int = 0
     skipped: int = 0                  # samples that were not our messages (counted, not written)
+    second_source: int = 0            # messages of a second publisher on a topic (SourceGuard: not written)
     replay_status: int = 0            # status of a replay node (seen, not written)
     copies: int = 0                   # replayed messages that came twice (dropped: ReplayOrder)
     snapshots: list[Path] = field(default_factory=list)
@@ -229,6 +295,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
         log(f"record: {out} exists (an earlier run); recording into {writer.files[0]}")
     summary = RecordSummary(files=writer.files if writer else [], snapshots=snap.files if snap else [])
     tracker = SequenceTracker()
+    guard, gaps = SourceGuard(), GapLog()
+    said_second: set[tuple[str, bytes]] = set()   # (rig, source) already reported
     publishers: dict[str, bool] = {}      # liveliness key → alive
     finished: set[tuple[str, str]] = set()  # (rig id, node) whose own status said "finished"
     meta_done: set[str] = set()
@@ -284,7 +352,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
 
     def take(batch: list) -> bool:
         """Write a batch of samples; False when writing failed (the reason is said)."""
-        for key, schema, data, recv_ns, _ in batch:
+        now = time.monotonic()
+        for key, schema, data, recv_ns, att in batch:
             route = routes.get((key, schema), _UNSEEN)
             if route is _UNSEEN:
                 route = _route(key, schema)
@@ -292,6 +361,18 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                     routes[(key, schema)] = route
             if route is _CONTROL:
                 continue                              # commands to nodes, not data
+            source = wire.source_of(att)
+            admitted, handed_over = guard.admit(key, source, now)
+            if not admitted:
+                summary.second_source += 1
+                rig = key.split("/")[1] if key.startswith("rig/") else key
+                if (rig, source) not in said_second:
+                    said_second.add((rig, source))
+                    log(f"record: a second publisher sends as rig/{rig}/ (another rig run or replay with the "
+                        f"same rig.id); its messages are not recorded, only counted")
+                continue
+            if handed_over:
+                tracker.restart(key)
             received[key] = received.get(key, 0) + 1
             if route is None:
                 summary.skipped += 1
@@ -317,9 +398,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             publish_ns, seq = route.stamp(msg)
             block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if route.samples else None
             gap = tracker.observe(key, seq, block)
-            if gap:
-                samples = f" ({tracker.gap_samples} samples)" if block else ""
-                log(f"record: gap on {key}: {gap} message(s) missing before sequence {seq}{samples}")
+            if gap and (line := gaps.note(key, gap, seq, tracker.gap_samples if block else None, now)):
+                log(line)
             if writer is not None:
                 try:
                     writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
@@ -343,6 +423,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 snap.trigger(*triggers.get_nowait())
             batch = inbox.get_batch(0.1)
             now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
+            if line := gaps.due(now):
+                log(line)
             for t_change, n_routers in links.changes():
                 change = uplink.update(n_routers, t_change)
                 if change == "lost":
@@ -394,6 +476,8 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
             sub.undeclare()
         tok.undeclare()
         links.close()
+    if line := gaps.due(time.monotonic(), final=True):
+        log(line)
     summary.missing = dict(tracker.missing)
     summary.missing_samples = dict(tracker.missing_samples)
     summary.outages = list(uplink.outages)

@@ -348,6 +348,57 @@ def watch_liveliness(session: zenoh.Session, key_expr: str,
     return session.liveliness().declare_subscriber(key_expr, cb, history=True)
 
 
+# How long a new publisher listens for others that publish as the same rig before it
+# starts: a node joining the bus learns the peers beyond the one it connects to by gossip,
+# and their tokens once it has linked to them (~0.1 s on one host); room to spare.
+CLAIM_WAIT_S = 1.0
+
+
+class Claim:
+    """This node's claim to publish as rig ``rig_id`` (``rig run``, ``rig replay``): a
+    liveliness token ``rig/<id>/publisher/<since_ns>-<zid>``. Two publishers under one rig
+    id would interleave their blocks under the same keys (a recorder could not tell them
+    apart); the older claim keeps the id, so of two nodes started together exactly one goes
+    on. ``holder`` says which older one holds it, after ``CLAIM_WAIT_S`` from the claim."""
+
+    def __init__(self, session: zenoh.Session, rig_id: str):
+        self.rig_id = rig_id
+        self.name = f"{time.time_ns():020d}-{session.zid()}"
+        self._t0 = time.monotonic()
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._token = token(session, f"rig/{rig_id}/publisher/{self.name}")
+        self._watch = watch_liveliness(session, f"rig/{rig_id}/publisher/*", self._on_change)
+
+    def _on_change(self, key: str, alive: bool) -> None:
+        with self._lock:
+            (self._alive.add if alive else self._alive.discard)(key.rsplit("/", 1)[-1])
+
+    def holder(self, wait_s: float = CLAIM_WAIT_S) -> str | None:
+        """The oldest other claim on the id, once ``wait_s`` have passed since ours; None when ours holds."""
+        time.sleep(max(0.0, self._t0 + wait_s - time.monotonic()))
+        with self._lock:
+            older = sorted(n for n in self._alive if n < self.name)
+        return older[0] if older else None
+
+    def check(self, what: str, wait_s: float = CLAIM_WAIT_S) -> None:
+        """BusError (one line naming rig.id) when an older publisher holds the id; the claim is then withdrawn."""
+        other = self.holder(wait_s)
+        if other is None:
+            return
+        self.close()
+        since = int(other.split("-", 1)[0])
+        raise BusError(f"rig.id '{self.rig_id}' is taken on this bus: another rig run or replay publishes as "
+                       f"rig/{self.rig_id}/ (for {max(0.0, (time.time_ns() - since) / 1e9):.0f} s); {what}")
+
+    def close(self) -> None:
+        for d in (self._watch, self._token):
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass                          # the session closed first
+
+
 class RouterLinks:
     """This session's links to routers as zenoh reports them opening and closing (its
     transport events), each change kept with when it happened. Polling the router count
@@ -441,8 +492,10 @@ class Sender:
     the puts for the GIL); batches handed meanwhile queue behind it, and once the oldest one has
     waited ``hold_s`` new ones are refused (``send`` returns False, the caller counts them)."""
 
-    def __init__(self, *, wait_s: float, hold_s: float, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, *, wait_s: float, hold_s: float, clock: Callable[[], float] = time.monotonic,
+                 attachment: bytes | None = None):
         self.wait_s, self.hold_s, self._clock = wait_s, hold_s, clock
+        self.attachment = attachment          # on every put: who sent it (wire.source_mark)
         self._queue: collections.deque = collections.deque()      # (handed at, batch)
         self._cv = threading.Condition()
         self._handed = self._done = 0
@@ -490,9 +543,10 @@ class Sender:
                 if not self._queue:
                     return
                 _, batch = self._queue[0]
+            att = {} if self.attachment is None else {"attachment": self.attachment}
             for pub, payload in batch:
                 try:
-                    pub.put(payload)
+                    pub.put(payload, **att)
                 except zenoh.ZError:
                     pass                      # undeclared or closed meanwhile: nowhere to go
             with self._cv:

@@ -18,22 +18,45 @@ def quoted(path: str | Path) -> str:
 
 
 def _progress(label: str):
-    t0 = time.perf_counter()
+    """A progress bar on stderr: ``show(frac, done_s)`` with the fraction done and, for the
+    speed figure, the simulated seconds done (settle included). Its clock starts at the
+    first call, when the timed work starts (after any compilation)."""
+    t0: list[float] = []
     tty = sys.stderr.isatty()
     last = [-1.0]
 
-    def show(frac: float, sim_s: float | None = None) -> None:
+    def show(frac: float, done_s: float | None = None) -> None:
+        if not t0:
+            t0.append(time.perf_counter())
         pct = int(frac * 100)
         if pct == last[0] or (not tty and pct < 100 and pct - last[0] < 10):
             return
         last[0] = pct
         bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        wall = time.perf_counter() - t0
-        extra = f"  {sim_s * frac / wall:5.1f}x real time" if sim_s and wall > 0 and frac > 0 else ""
+        wall = time.perf_counter() - t0[0]
+        extra = f"  {done_s / wall:5.1f}x real time" if done_s and wall > 0 else ""
         end = "\n" if (pct >= 100 or not tty) else ""
         print(f"\r{label} [{bar}] {pct:3d}%{extra}", end=end, file=sys.stderr, flush=True)
 
     return show
+
+
+def run_line(duration_s: float, settle_s: float, fs_hz: float, wall_s: float, *, events: int | None = None,
+             contact: float | None = None) -> str:
+    """The summary of an offline run, the same for every output: what was simulated, at
+    which step rate, and how fast (simulated seconds, settle included, per wall second of
+    the run, compilation left out: the progress bar's figure)."""
+    line = (f"run: {duration_s:g} s + {settle_s:g} s settle simulated at {fs_hz:g} Hz in {wall_s:.2f} s"
+            f" ({(duration_s + settle_s) / max(wall_s, 1e-9):.1f}x real time)")
+    if events is not None:
+        line += f", {events} contact events"
+    if contact is not None:
+        line += f", contact {100 * contact:.0f} % of the time"
+    return line
+
+
+def say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = None,
@@ -75,6 +98,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     """Offline run as fast as possible: NPZ with the keys of DESIGN.md, or the MCAP file
     the live rig's recorder would write."""
     from rig.config import check_sample_rate
+    from rig.source import compile_kernels
     from sim.calibrate import result_ratios
     from sim.simulate import Profile, Simulator
 
@@ -82,35 +106,31 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     if out.suffix.lower() not in (".npz", ".mcap"):
         raise ValueError(f"input: --out {out}: expected a .npz or .mcap file")
     profile = Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
+    settle = float(cfg["sim"]["settle"])
     if out.suffix.lower() == ".mcap":
         from rig.nodes import simulate_to_mcap
 
         show = _progress("simulate")
-        r = simulate_to_mcap(cfg, profile, out, rig_id=rig_id, progress=show)
-        show(1.0)
-        sim_s = r["sim_s"] + float(cfg["sim"]["settle"])
-        print(f"run: {r['sim_s']:g} s (+{cfg['sim']['settle']:g} s settle) in {r['wall_s']:.2f} s "
-              f"({sim_s / r['wall_s']:.1f}x real time), {r['events']} contact events, "
-              f"contact {100 * r['contact']:.0f} % of the time")
-        print(f"wrote {out}: {r['messages']} messages in {r['blocks']} blocks")
+        r = simulate_to_mcap(cfg, profile, out, rig_id=rig_id, progress=lambda f: show(f, settle + f * duration))
+        show(1.0, settle + duration)
+        print(run_line(duration, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
+        print(f"wrote {quoted(out)}: {r['messages']} messages in {r['blocks']} blocks")
         return 0
     t0 = time.perf_counter()
     sim = Simulator(cfg)
     t_build = time.perf_counter() - t0
-    check_sample_rate(float(fs or cfg["sim"]["fs"]), sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
+    fs_used = float(fs or cfg["sim"]["fs"])
+    check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
+    compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
     show = _progress("simulate")
-    res = sim.run(profile, fs=fs, settle=float(cfg["sim"]["settle"]),
-                  progress=lambda f: show(f, duration))
+    show(0.0, 0.0)
+    res = sim.run(profile, fs=fs, settle=settle, progress=lambda f: show(f, settle + f * duration))
     data = res.to_npz_dict()
     np.savez(out, **data)
     st = res.stats
-    fs_used = float(fs or cfg["sim"]["fs"])
     print(f"model: {sim.model.ndof} DOF → {st['reduced_dofs']} (Craig–Bampton, modes to {st['cutoff_hz']:.0f} Hz),"
           f" built in {t_build:.1f} s")
-    sim_s = duration + float(cfg["sim"]["settle"])
-    print(f"run: {sim_s:g} s simulated ({cfg['sim']['settle']:g} s settle) at {fs_used:g} Hz in {st['wall_s']:.2f} s"
-          f" ({sim_s / st['wall_s']:.1f}x real time), {st['events']} contact events,"
-          f" contact {100 * res.contact.mean():.0f} % of the time")
+    print(run_line(duration, settle, fs_used, st["wall_s"], events=st["events"], contact=float(res.contact.mean())))
     if ramp is None:
         print(f"{'station':10s} {'1X (µm)':>9s} {'f_M (Hz)':>9s} {'f_M/1X':>8s} {'(f_M−f_r)/1X':>13s} {'(f_M+f_r)/1X':>13s}")
         for s, r in result_ratios(sim, res, rpm, fs_used).items():
@@ -121,5 +141,5 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
             key = f"{s}_y"
             if key in res.y:
                 print(f"{s:10s} peak |y| {np.max(np.abs(res.y[key] - res.y[key].mean())) * 1e6:8.2f} µm")
-    print(f"wrote {out}")
+    print(f"wrote {quoted(out)}")
     return 0

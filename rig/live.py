@@ -287,7 +287,8 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
     lease, how far back a stalled link may have lost blocks."""
     rid = source.rig_id
     pubs: dict[str, object] = {}
-    sender = bus.Sender(wait_s=source.block_s / 2, hold_s=HOLD_S)
+    sender = bus.Sender(wait_s=source.block_s / 2, hold_s=HOLD_S,
+                        attachment=wire.source_mark(str(session.zid())))
     sent = [0]
 
     def publish(*msgs: wire.Outgoing) -> bool:

@@ -16,7 +16,8 @@ import numpy as np
 from sim.simulate import Profile
 
 from . import bus, wire
-from .source import RigSource
+from .commands import quoted
+from .source import RigSource, compile_kernels
 
 
 def default_profile(cfg: dict) -> Profile:
@@ -75,36 +76,38 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
     """The live rig; with ``record`` a recorder process is started first and stopped last;
     with ``view`` a ``rig view`` (where it shows is its own default) that ends with the rig.
     ``faults``/``fault_seed``/``scenario``: a scenario's (rig.scenario), for RigSource."""
-    viewer = None
-    if view:
-        cmd = [sys.executable, "-m", "rig", "view", "--exit-when-finished",
-               "--set", f"bus.endpoint={cfg['bus']['endpoint']}", "--set", f"rig.id={rig_id}"]
-        if zenoh_config:
-            cmd += ["--zenoh-config", zenoh_config]
-        viewer = subprocess.Popen(cmd)
-    recorder = None
-    if record is not None:
-        cmd = [sys.executable, "-m", "rig", "record", "--out", str(record), "--keys", f"rig/{rig_id}/**",
-               "--set", f"bus.endpoint={cfg['bus']['endpoint']}"]
-        if zenoh_config:
-            cmd += ["--zenoh-config", zenoh_config]
-        recorder = subprocess.Popen(cmd)
-    if cfg["run"]["realtime"]:       # after the monitors are spawned (they stay normal), before zenoh's threads
-        from .live import RT_PRIORITY, realtime_scheduling
-
-        if why := realtime_scheduling():
-            raise ValueError(f"run.realtime: {why}")
-        print(f"rig: pacing and publishing under SCHED_RR priority {RT_PRIORITY}", file=sys.stderr)
     session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+    claim = bus.Claim(session, rig_id)        # checked once the model is built: the wait overlaps it
+    viewer = recorder = None
     try:
-        if recorder is not None and not _wait_token(session, f"rig/{rig_id}/node/recorder", 20.0):
-            raise ValueError(f"input: the recorder for '{record}' did not come up")
-        if viewer is not None:
-            time.sleep(3.0)            # let the viewer subscribe before the first block
         print("rig: building the model ...", file=sys.stderr)
         source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),
                            block_s=float(cfg["run"]["block_s"]), faults=faults, fault_seed=fault_seed,
                            scenario=scenario)
+        compile_kernels(source.sim, source.fs_sim, lambda line: print(f"rig: {line}", file=sys.stderr))
+        claim.check("stop it, or give this rig another id: --set rig.id=NAME")
+        if view:
+            cmd = [sys.executable, "-m", "rig", "view", "--exit-when-finished",
+                   "--set", f"bus.endpoint={cfg['bus']['endpoint']}", "--set", f"rig.id={rig_id}"]
+            if zenoh_config:
+                cmd += ["--zenoh-config", zenoh_config]
+            viewer = subprocess.Popen(cmd)
+        if record is not None:
+            cmd = [sys.executable, "-m", "rig", "record", "--out", str(record), "--keys", f"rig/{rig_id}/**",
+                   "--set", f"bus.endpoint={cfg['bus']['endpoint']}"]
+            if zenoh_config:
+                cmd += ["--zenoh-config", zenoh_config]
+            recorder = subprocess.Popen(cmd)
+        if cfg["run"]["realtime"]:   # after the monitors are spawned (they stay normal); every thread, zenoh's too
+            from .live import RT_PRIORITY, realtime_scheduling
+
+            if why := realtime_scheduling():
+                raise ValueError(f"run.realtime: {why}")
+            print(f"rig: pacing and publishing under SCHED_RR priority {RT_PRIORITY}", file=sys.stderr)
+        if recorder is not None and not _wait_token(session, f"rig/{rig_id}/node/recorder", 20.0):
+            raise ValueError(f"input: the recorder for {quoted(record)} did not come up")
+        if viewer is not None:
+            time.sleep(3.0)            # let the viewer subscribe before the first block
         speeds = " → ".join(f"{v:.0f}" for i, v in enumerate(profile.rpm) if i == 0 or v != profile.rpm[i - 1])
         print(f"rig '{rig_id}': {source.duration_s:g} s, {speeds} rpm, blocks of {source.block_s * 1e3:.0f} ms at "
               f"×{speed_factor:g} wall-clock pace, on zenoh (keys rig/{rig_id}/...)", file=sys.stderr)
@@ -125,14 +128,21 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
               f" {summary.overruns} overruns ({summary.overruns_behind} with the simulation behind){cut}"
               f" ({summary.reason})")
     finally:
+        claim.close()
         session.close()
         if recorder is not None:
             _finish(recorder)
         if viewer is not None:
             _finish(viewer)
     if record is not None:
-        print(f"recorded {Path(record).resolve()}")
-    return 0
+        print(f"recorded {quoted(Path(record).resolve())}")
+    return exit_code(summary.reason)
+
+
+def exit_code(reason: str) -> int:
+    """A node's exit code from why it stopped: 130 after Ctrl-C (SIGINT), as a shell reports
+    an interrupted command (so that ``rig run ... && rig diagnose ...`` stops there), else 0."""
+    return 130 if reason == "SIGINT" else 0
 
 
 def _run_live(source, session, speed_factor, stop, wait, lease_s):
@@ -192,16 +202,18 @@ def record(cfg: dict, *, out: Path, key_expr: str, zenoh_config: str | None,
     finally:
         session.close()
     missing = sum(s.missing.values())
-    files = ", ".join(str(f) for f in s.files) or "no continuous file"
+    on_disk = sum(f.stat().st_size for f in s.files if f.exists())
+    files = (", ".join(quoted(f) for f in s.files) + f" ({on_disk / 1e6:.1f} MB)") if s.files else "no continuous file"
     snaps = f"; {len(s.snapshots)} snapshot file(s)" if snapshots else ""
     samples = f" ({sum(s.missing_samples.values())} samples)" if s.missing_samples else ""
     outages = (f"; cut off from the router {len(s.outages)}× ({', '.join(f'{o:.1f}' for o in s.outages)} s)"
                if s.outages else "")
     copies = f", {s.copies} replayed messages that came twice dropped" if s.copies else ""
-    print(f"record: {s.messages} messages ({s.bytes / 1e6:.1f} MB) in {files}{snaps}; {missing} missing by "
-          f"sequence{samples}, {s.skipped} foreign samples skipped{copies}{outages}; finished: {s.reason}",
+    second = f", {s.second_source} messages of a second publisher skipped" if s.second_source else ""
+    print(f"record: {s.messages} messages in {files}{snaps}; {missing} missing by "
+          f"sequence{samples}, {s.skipped} foreign samples skipped{second}{copies}{outages}; finished: {s.reason}",
           file=sys.stderr)
-    return 1 if s.reason.startswith(("disk full", "write failed")) else 0
+    return 1 if s.reason.startswith(("disk full", "write failed")) else exit_code(s.reason)
 
 
 @contextlib.contextmanager
@@ -225,10 +237,13 @@ def simulate_to_mcap(cfg: dict, profile: Profile, out: Path, *, rig_id: str, pro
     scenario's faults, rig.scenario)."""
     from replay.writer import LogWriter
 
-    t0 = time.perf_counter()
     source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),
                        block_s=float(cfg["run"]["block_s"]), faults=faults, fault_seed=fault_seed,
                        scenario=scenario)
+    compile_kernels(source.sim, source.fs_sim, lambda line: print(f"simulate: {line}", file=sys.stderr))
+    t0 = time.perf_counter()
+    if progress is not None:
+        progress(0.0)
     n_blocks = contact_sum = events = 0
     with LogWriter(out, metadata=source.mcap_metadata()) as w:
         w.write_outgoing(source.status(state="starting", wall_ns=source.start_ns, sim_s=0.0, lag_s=0.0,
@@ -253,7 +268,7 @@ def simulate_to_mcap(cfg: dict, profile: Profile, out: Path, *, rig_id: str, pro
         messages = w.messages
     return {"blocks": n_blocks, "messages": messages, "wall_s": time.perf_counter() - t0,
             "sim_s": sim_s, "events": events, "contact": contact_sum / max(n_blocks, 1),
-            "files": [str(out)]}
+            "files": [str(out)], "fs_hz": source.fs_sim}
 
 
 def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s: float,
@@ -276,6 +291,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
         # (counted) and the window restarts after the gap, instead of back-pressuring the bus
         inbox = bus.Inbox(session, f"rig/{rid}/**", drop_when_full=True)
         tok = bus.token(session, f"rig/{rid}/node/diag")
+        mark = wire.source_mark(str(session.zid()))       # whose reports (replay.recorder.SourceGuard)
         publishers: dict[str, bool] = {}      # a dropped 'finished' status must not keep us up
 
         def on_live(key: str, alive: bool) -> None:
@@ -314,7 +330,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
                     p = pubs.get(topic)
                     if p is None:
                         p = pubs[topic] = bus.data_publisher(session, topic, "rig.v1.DiagReport")
-                    p.put(rep.SerializeToString())
+                    p.put(rep.SerializeToString(), attachment=mark)
                     n_reports += 1
                     latencies.append(rep.latency_s)
                     if alarms.setdefault(rep.channel, Alarm()).update(rep.detected):
@@ -332,7 +348,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
           f"p99 {np.percentile(lat, 99) * 1e3:.0f} ms; {analyzer.skipped} messages skipped, "
           f"{inbox.dropped} dropped (behind); {reason}",
           file=sys.stderr)
-    return 0
+    return exit_code(reason)
 
 
 def _alert(rep) -> None:
@@ -356,7 +372,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
     from replay.reader import LogFiles
     from replay.replayer import waits_note
     from replay.replayer import replay as replay_loop
-    from replay.replayer import window
+    from replay.replayer import rig_id, window
 
     with LogFiles(files) as log:
         for line in log.check():          # corrupt: one line, exit 2; truncated: say so, go on
@@ -364,7 +380,12 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
         window(log, options)              # options that do not fit the log: before the bus
         commands: queue.Queue = queue.Queue()
         session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+        keep = bus.key_filter(options.keys) if options.keys else None
+        claims = [bus.Claim(session, rid) for rid in sorted({rig_id(t) for t in log.topics()
+                                                             if rig_id(t) and (keep is None or keep(t))})]
         try:
+            for c in claims:
+                c.check("stop it before replaying this log, or replay onto another bus (--set bus.endpoint=...)")
             with stop_on_signals() as stop, _keys(commands) as interactive:
                 what = " + ".join(str(p) for p in log.paths)
                 pace = "as fast as the consumers take" if options.max_speed else f"×{options.rate:g}"
@@ -376,6 +397,8 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
                                 log_line=lambda m: print(("\n" if sys.stderr.isatty() else "") + m,
                                                          file=sys.stderr))
         finally:
+            for c in claims:
+                c.close()
             session.close()
         if sys.stderr.isatty():
             print(file=sys.stderr)
@@ -386,7 +409,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
     print(f"replay: {s.messages} messages ({s.bytes / 1e6:.1f} MB) in {s.wall_s:.2f} s wall"
           f" ({s.bytes / 1e6 / max(s.wall_s, 1e-9):.0f} MB/s){loops}{timing}"
           + (f"; {s.skipped} not protobuf, skipped" if s.skipped else "") + waits_note(s) + f" ({s.reason})")
-    return 0
+    return exit_code(s.reason)
 
 
 @contextlib.contextmanager

@@ -305,7 +305,8 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
                      fs=None, rig_id: str = "virtual") -> int:
     """``rig simulate --scenario F``: the scenario's run to MCAP (sensors, DAQ, truth with
     fault labels) or NPZ (the physics with the faults; the scenario as JSON in ``scenario``)."""
-    from .commands import _progress
+    from .commands import _progress, quoted, run_line, say
+    from .source import compile_kernels
 
     sc = load_scenario(scenario_path)
     rig = sc.rig_config(cfg)
@@ -313,15 +314,17 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
     print(describe(sc))
     rig = dict(rig)
     rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
+    settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
     if Path(out).suffix.lower() == ".mcap":
         from .nodes import simulate_to_mcap
 
         show = _progress("simulate")
-        r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, progress=show, faults=sc.faults,
+        r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
+                             progress=lambda f: show(f, settle + f * duration_s),
                              fault_seed=int(rig["daq"]["seed"]), scenario=sc.to_dict())
-        show(1.0)
-        print(f"run: {r['sim_s']:g} s in {r['wall_s']:.2f} s, {r['events']} contact events")
-        print(f"wrote {out}: {r['messages']} messages in {r['blocks']} blocks")
+        show(1.0, settle + duration_s)
+        print(run_line(duration_s, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
+        print(f"wrote {quoted(out)}: {r['messages']} messages in {r['blocks']} blocks")
         return 0
     from sim.faults import FaultSchedule
     from sim.simulate import Simulator
@@ -332,9 +335,17 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
     sched = FaultSchedule(sim, sc.physics_faults) if sc.physics_faults else None
     fs_used = float(fs or rig["sim"]["fs"])
     check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
+    compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
     block = max(1, int(round(float(rig["run"]["block_s"]) * fs_used)))
+    show = _progress("simulate")
+    show(0.0, 0.0)
     t0 = time.perf_counter()
-    parts = list(sim.stream(profile, block=block, fs=fs_used, settle=sc.settle_s(rig), faults=sched))
+    parts = []
+    for p in sim.stream(profile, block=block, fs=fs_used, settle=settle, faults=sched):
+        parts.append(p)
+        done = float(p.t[-1] - profile.t[0])
+        show(done / duration_s, settle + done)
+    wall_s = time.perf_counter() - t0
     res = parts[0]
     data = {"t": np.concatenate([p.t for p in parts]), "rpm": np.concatenate([p.rpm for p in parts])}
     for k in res.y:
@@ -346,8 +357,8 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
     data["fs"] = np.array(fs_used)
     data["scenario"] = np.array(json.dumps(sc.to_dict()))
     np.savez(out, **data)
-    print(f"run: {float(profile.t[-1]):g} s (+{sc.settle_s(rig):g} s settle) in {time.perf_counter() - t0:.2f} s")
-    print(f"wrote {out}")
+    print(run_line(duration_s, settle, fs_used, wall_s, contact=float(np.mean(data["bearing3_contact"]))))
+    print(f"wrote {quoted(out)}")
     return 0
 
 

@@ -17,7 +17,9 @@ import itertools
 import math
 import platform
 import sys
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 
@@ -41,6 +43,32 @@ class Block:
     rpm: float
     contact_fraction: float
     stats: dict = field(default_factory=dict)
+
+
+def compile_kernels(sim: Simulator, fs_hz: float, say: Callable[[str], None], *, quiet_s: float = 1.0) -> float:
+    """Integrate two steps, so that numba compiles the integrator (or loads it from its
+    cache) now, before any timed or paced run; ``say`` so when it takes longer than
+    ``quiet_s`` (a first call compiles for tens of seconds; a cached load takes ~0.05 s).
+    Returns the seconds it took."""
+    t0 = time.perf_counter()
+    done, failed = threading.Event(), []
+
+    def work() -> None:
+        try:
+            sim.run(Profile.constant(1000.0, 2.0 / fs_hz), fs=fs_hz)
+        except BaseException as e:  # noqa: BLE001 - raised in the caller's thread
+            failed.append(e)
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="rig-compile", daemon=True).start()
+    if not done.wait(quiet_s):
+        say("compiling the integrator (once; cached for later runs) ...")
+        done.wait()
+        say(f"compiled in {time.perf_counter() - t0:.0f} s")
+    if failed:
+        raise failed[0]
+    return time.perf_counter() - t0
 
 
 def software_version() -> str:

@@ -99,6 +99,28 @@ def replay_number(attachment: bytes | None) -> tuple[bytes, int, int] | None:
     return attachment[_REPLAY_ID_AT:], order, number
 
 
+# A live publisher's identity, in the zenoh attachment of each of its samples: b"rig.source/"
+# and its session id. A recorder keeps one source per topic (replay.recorder.SourceGuard);
+# a replay's messages name their replay by their replay_mark instead.
+SOURCE_MARK = b"rig.source/"
+
+
+def source_mark(source_id: str) -> bytes:
+    """The attachment of a live publisher's samples."""
+    return SOURCE_MARK + source_id.encode()
+
+
+def source_of(attachment: bytes | None) -> bytes:
+    """Who sent a sample: a live publisher's id, a replay's id (b"replay/..."), or b""
+    when the sample says nothing (any other attachment, or none)."""
+    if not attachment:
+        return b""
+    if attachment.startswith(SOURCE_MARK):
+        return attachment[len(SOURCE_MARK):]
+    mark = replay_number(attachment)
+    return b"replay/" + mark[0] if mark is not None else b""
+
+
 DECODE_ERRORS = (DecodeError, RuntimeWarning, ValueError)   # what ``FromString`` raises on bad bytes
 
 

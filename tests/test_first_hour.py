@@ -133,3 +133,160 @@ def test_python_warnings_reach_the_user_as_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rig", "diagnose", str(csv)],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Warning" not in r.stderr and ".py:" not in r.stderr, r.stderr
+
+
+@pytest.fixture
+def slow_first_call(monkeypatch):
+    """The integrator as on a fresh clone: its first call takes 1.5 s (numba compiling)."""
+    import time
+
+    from sim import integrate
+
+    real, calls = integrate.run, []
+
+    def run(*a, **kw):
+        if not calls:
+            time.sleep(1.5)
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(integrate, "run", run)
+
+
+@pytest.mark.parametrize("out", ["r.npz", "r.mcap"])
+def test_the_first_call_says_it_compiles_and_its_speed_leaves_the_compile_out(out, slow_first_call, tmp_path,
+                                                                             capsys):
+    import re
+
+    assert main(["simulate", "--rpm", "3000", "--duration", "0.2", "--out", str(tmp_path / out)]) == 0
+    cap = capsys.readouterr()
+    assert "compiling the integrator (once; cached for later runs)" in cap.err, cap.err
+    (line,) = [ln for ln in cap.out.splitlines() if ln.startswith("run: ")]
+    m = re.fullmatch(r"run: 0\.2 s \+ 1 s settle simulated at 25600 Hz in ([0-9.]+) s \(([0-9.]+)x real time\).*",
+                     line)
+    assert m and float(m.group(1)) < 1.0, line            # the 1.5 s of compiling are not in it
+    bar = re.findall(r"100%\s+([0-9.]+)x real time", cap.err)
+    assert bar and abs(float(bar[-1]) / float(m.group(2)) - 1) < 0.25, (bar, line)
+
+
+# ---------------------------------------------------------------- one rig id, one publisher
+
+def _free_endpoint() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def test_a_second_rig_run_with_the_same_id_is_refused_naming_rig_id(tmp_path):
+    ep = _free_endpoint()
+    rig = [sys.executable, "-m", "rig", "run", "--set", f"bus.endpoint={ep}", "--ramp", "1000:1500"]
+    first = subprocess.Popen([*rig, "--duration", "8", "--record", str(tmp_path / "one.mcap")], cwd=ROOT,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        import time
+
+        t_end = time.monotonic() + 60
+        while not (tmp_path / "one.mcap").exists() and time.monotonic() < t_end:
+            time.sleep(0.1)
+        second = subprocess.run([*rig, "--duration", "2", "--record", str(tmp_path / "two.mcap")], cwd=ROOT,
+                                capture_output=True, text=True, timeout=120)
+        _, err1 = first.communicate(timeout=120)
+    finally:
+        first.kill()
+    assert second.returncode == 2, second.stderr
+    last = second.stderr.strip().splitlines()[-1]
+    assert last.startswith("rig: error: rig.id 'virtual' is taken on this bus") and "--set rig.id=" in last, last
+    assert not (tmp_path / "two.mcap").exists()
+    assert first.returncode == 0 and "0 missing by sequence" in err1 and "second publisher" not in err1, err1
+
+
+def test_of_two_publishers_started_together_exactly_one_keeps_the_id():
+    from rig import bus
+
+    ep = _free_endpoint()
+    a = bus.open_session(endpoint=ep)
+    b = bus.open_session(endpoint=ep)
+    try:
+        ca, cb = bus.Claim(a, "twin"), bus.Claim(b, "twin")
+        held = [ca.holder(), cb.holder()]
+        assert sorted(h is None for h in held) == [False, True], held
+        other = bus.Claim(a, "other")
+        assert other.holder() is None                      # another id is free
+        for c in (ca, cb, other):
+            c.close()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_the_recorder_keeps_one_source_per_topic_and_sums_up_its_gaps(tmp_path):
+    """Two publishers as one rig (no claim: an older rig, a router that was slow to pass
+    the token): the recorder writes the first one's blocks only, says once that a second
+    one sends, and a lossy publisher's gaps make a line per period, not one per gap."""
+    import signal
+    import time
+
+    from rig import bus, wire
+    from rig import wire_pb2 as pb
+
+    ep = _free_endpoint()
+    out = tmp_path / "rec.mcap"
+    rec = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out), "--set", f"bus.endpoint={ep}"],
+                           cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    s1, s2 = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
+    try:
+        key = "rig/virtual/sensor/disk1_v"
+        p1 = bus.data_publisher(s1, key, "rig.v1.SampleBlock")
+        p2 = bus.data_publisher(s2, key, "rig.v1.SampleBlock")
+        assert bus.wait_for_subscribers(p1, 30.0) and bus.wait_for_subscribers(p2, 30.0)
+        def put(pub, s, q, t0_ms):
+            m = pb.SampleBlock(channel="disk1_v", t0_ns=t0_ms * 10**6, sample_rate_hz=25600.0, sequence=q)
+            m.counts.extend(range(16))
+            pub.put(m.SerializeToString(), attachment=wire.source_mark(str(s.zid())))
+
+        put(p1, s1, 0, 0)
+        time.sleep(0.5)                             # the first publisher is the first heard
+        for q in range(2, 400, 2):                  # it loses every other block
+            put(p1, s1, q, q)
+            put(p2, s2, q // 2, 5000 + q // 2)
+        time.sleep(1.0)
+        rec.send_signal(signal.SIGTERM)
+        _, err = rec.communicate(timeout=30)
+    finally:
+        s1.close()
+        s2.close()
+    from replay.reader import load_log
+
+    log = load_log(out, engineering=False)
+    assert log.channels["disk1_v"].missing_blocks == 199, err                 # the first publisher's own gaps, nothing else
+    assert err.count("a second publisher sends as rig/virtual/") == 1, err
+    assert "199 messages of a second publisher skipped" in err, err
+    assert sum("gap" in line for line in err.splitlines()) <= 3, err
+    assert err.count("gap on rig/virtual/sensor/disk1_v: 1 message(s) missing before sequence 2") == 1, err
+
+
+def test_gap_lines_are_summed_up_per_period():
+    from replay.recorder import GapLog
+
+    g = GapLog(period_s=5.0)
+    lines = [g.note("t/a", 1, 2 * i, 1024, now=0.01 * i) for i in range(1, 300)]
+    said = [line for line in lines if line]
+    assert len(said) == 1 and said[0].startswith("record: gap on t/a: 1 message(s) missing before sequence 2 ")
+    final = g.due(3.0, final=True)
+    assert final == "record: 298 more gap(s) in the last 3 s on 1 topic(s): 298 message(s) missing (305152 samples)"
+    assert g.due(100.0, final=True) == ""
+
+
+def test_a_topic_changes_hands_only_after_its_publisher_fell_silent():
+    from replay.recorder import SourceGuard
+
+    g = SourceGuard(quiet_s=5.0)
+    assert g.admit("t", b"a", 0.0) == (True, False)
+    assert g.admit("t", b"b", 1.0) == (False, False)
+    assert g.admit("t", b"a", 2.0) == (True, False)
+    assert g.admit("u", b"b", 2.0) == (True, False)       # per topic
+    assert g.admit("t", b"b", 6.9) == (False, False)
+    assert g.admit("t", b"b", 7.0) == (True, True)        # a after 5 s of silence: b takes over
+    assert g.skipped == 2
