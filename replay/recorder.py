@@ -123,22 +123,26 @@ class SourceGuard:
 
 
 class GapLog:
-    """What the terminal says of sequence gaps: the first gap in full, then at most one
-    line per ``period_s`` summing up those since (a publisher in trouble, or two mixed,
-    would otherwise print a line per block). Pure: a clock (s) is passed in."""
+    """What the terminal says of sequence gaps: each topic's first gap in full (an outage:
+    one line per topic), then at most one line per ``period_s`` summing up the gaps since
+    (a lossy link, or a publisher in trouble, would otherwise print a line per block).
+    Pure: a clock (s) is passed in."""
 
     def __init__(self, period_s: float = 5.0):
         self.period_s = period_s
-        self._said_at: float | None = None
+        self._said: set[str] = set()
+        self._since = 0.0                         # start of the period summed up next
         self._gaps = self._messages = self._samples = 0
         self._topics: set[str] = set()
 
     def note(self, topic: str, gap: int, seq: int, samples: int | None, now: float) -> str:
         """A gap of ``gap`` messages before ``seq`` on ``topic``: the line to say now, or ''."""
-        if self._said_at is None:
-            self._said_at = now
+        if topic not in self._said:
+            self._said.add(topic)
             extra = f" ({samples} samples)" if samples is not None else ""
             return f"record: gap on {topic}: {gap} message(s) missing before sequence {seq}{extra}"
+        if not self._gaps:
+            self._since = now
         self._gaps += 1
         self._messages += gap
         self._samples += samples or 0
@@ -146,13 +150,14 @@ class GapLog:
         return self.due(now)
 
     def due(self, now: float, *, final: bool = False) -> str:
-        """The summary of the gaps not yet said, once ``period_s`` has passed (or ``final``), else ''."""
-        if not self._gaps or (not final and now - self._said_at < self.period_s):
+        """The summary of the gaps not yet said once ``period_s`` has passed since the first
+        of them (or ``final``), else ''."""
+        if not self._gaps or (not final and now - self._since < self.period_s):
             return ""
         samples = f" ({self._samples} samples)" if self._samples else ""
-        line = (f"record: {self._gaps} more gap(s) in the last {now - self._said_at:.0f} s on {len(self._topics)} "
+        line = (f"record: {self._gaps} more gap(s) in {max(now - self._since, 0.0):.0f} s on {len(self._topics)} "
                 f"topic(s): {self._messages} message(s) missing{samples}")
-        self._said_at, self._gaps, self._messages, self._samples = now, 0, 0, 0
+        self._gaps, self._messages, self._samples = 0, 0, 0
         self._topics.clear()
         return line
 
@@ -361,18 +366,6 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                     routes[(key, schema)] = route
             if route is _CONTROL:
                 continue                              # commands to nodes, not data
-            source = wire.source_of(att)
-            admitted, handed_over = guard.admit(key, source, now)
-            if not admitted:
-                summary.second_source += 1
-                rig = key.split("/")[1] if key.startswith("rig/") else key
-                if (rig, source) not in said_second:
-                    said_second.add((rig, source))
-                    log(f"record: a second publisher sends as rig/{rig}/ (another rig run or replay with the "
-                        f"same rig.id); its messages are not recorded, only counted")
-                continue
-            if handed_over:
-                tracker.restart(key)
             received[key] = received.get(key, 0) + 1
             if route is None:
                 summary.skipped += 1
@@ -388,6 +381,18 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 if msg.state == "finished":
                     finished.add((route.rig, "replay"))
                 continue
+            source = wire.source_of(att)
+            admitted, handed_over = guard.admit(key, source, now)
+            if not admitted:                          # a second publisher under this rig id
+                received[key] -= 1
+                summary.second_source += 1
+                if (route.rig, source) not in said_second:
+                    said_second.add((route.rig, source))
+                    log(f"record: a second publisher sends as rig/{route.rig}/ (another rig run or replay with the "
+                        f"same rig.id); its messages are not recorded, only counted")
+                continue
+            if handed_over:
+                tracker.restart(key)
             if route.rig not in meta_done:
                 meta_done.add(route.rig)
                 record_ = _fetch_meta(session, route.rig, log)

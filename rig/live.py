@@ -281,14 +281,15 @@ def run_live(source: "RigSource", session, *, speed_factor: float = 1.0, stop: b
              status_period_s: float = 0.5, wait_subscribers_s: float = 0.0, lease_s: float = bus.LEASE_MS / 1e3,
              progress: Callable[[float, float, float], None] | None = None,
              log: Callable[[str], None] = lambda line: None,
-             ahead_blocks: int = AHEAD_BLOCKS) -> LiveSummary:
+             ahead_blocks: int = AHEAD_BLOCKS, source_id: str | None = None) -> LiveSummary:
     """Publish ``source`` paced to the wall clock until its end or ``stop``; the blocks are
     computed up to ``ahead_blocks`` ahead in a thread of their own. ``lease_s``: the link's
-    lease, how far back a stalled link may have lost blocks."""
+    lease, how far back a stalled link may have lost blocks. ``source_id`` (the session's
+    id) goes with every sample (``wire.source_mark``), so that a recorder tells publishers apart."""
     rid = source.rig_id
     pubs: dict[str, object] = {}
     sender = bus.Sender(wait_s=source.block_s / 2, hold_s=HOLD_S,
-                        attachment=wire.source_mark(str(session.zid())))
+                        attachment=None if source_id is None else wire.source_mark(source_id))
     sent = [0]
 
     def publish(*msgs: wire.Outgoing) -> bool:

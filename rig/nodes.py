@@ -150,6 +150,7 @@ def _run_live(source, session, speed_factor, stop, wait, lease_s):
 
     tty = sys.stderr.isatty()
     return run_live(source, session, speed_factor=speed_factor, stop=stop, lease_s=lease_s,
+                    source_id=str(session.zid()),
                     wait_subscribers_s=5.0 if wait else 0.0, progress=_status_printer(),
                     log=lambda line: print(("\n" if tty else "") + line, file=sys.stderr, flush=True))
 

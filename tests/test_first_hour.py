@@ -272,10 +272,14 @@ def test_gap_lines_are_summed_up_per_period():
 
     g = GapLog(period_s=5.0)
     lines = [g.note("t/a", 1, 2 * i, 1024, now=0.01 * i) for i in range(1, 300)]
+    lines += [g.note("t/b", 3, 7, None, now=3.0)]             # another topic's first gap: in full
     said = [line for line in lines if line]
-    assert len(said) == 1 and said[0].startswith("record: gap on t/a: 1 message(s) missing before sequence 2 ")
-    final = g.due(3.0, final=True)
-    assert final == "record: 298 more gap(s) in the last 3 s on 1 topic(s): 298 message(s) missing (305152 samples)"
+    assert said == ["record: gap on t/a: 1 message(s) missing before sequence 2 (1024 samples)",
+                    "record: gap on t/b: 3 message(s) missing before sequence 7"]
+    lines = [g.note("t/b", 2, 9 + i, None, now=3.0 + 0.1 * i) for i in range(60)]
+    said = [line for line in lines if line]
+    assert said == ["record: 320 more gap(s) in 5 s on 2 topic(s): 342 message(s) missing (305152 samples)"]
+    assert g.due(9.0, final=True) == "record: 38 more gap(s) in 4 s on 1 topic(s): 76 message(s) missing"
     assert g.due(100.0, final=True) == ""
 
 
