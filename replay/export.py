@@ -83,7 +83,9 @@ def write_npz(grid: Grid, out: Path) -> None:
 def write_csv(grid: Grid, out: Path, *, rows_per_write: int = 1 << 16) -> None:
     names = list(grid.values)
     raw = all(u == "counts" for u in grid.units.values())
-    fmt = ["%.9f", "%.3f"] + ["%.0f" if raw else "%.9g"] * len(names)
+    # time to the picosecond: at 25.6 kHz a step is 39.0625 µs, which 9 decimals round to
+    # alternate steps, and the sample rate then reads back as 25599.7 Hz
+    fmt = ["%.12f", "%.3f"] + ["%.0f" if raw else "%.9g"] * len(names)
     with open(out, "w", newline="") as f:
         f.write(",".join(["time", "rpm", *names]) + "\n")
         for a in range(0, grid.n, rows_per_write):

@@ -15,6 +15,10 @@ from typing import Any
 from rig.config import ConfigError, cannot_read, check_speeds, load_config, os_reason
 
 
+# what rig export writes (replay.export.FORMATS, kept here so that parsing imports nothing)
+EXPORT_FORMATS = ("npz", "csv")
+
+
 class UsageError(ValueError):
     """A bad command-line value; reported as one line, exit code 2."""
 
@@ -167,7 +171,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export", parents=[common], help="a log's channels as NPZ or CSV (the files rig diagnose reads)")
     p.add_argument("files", nargs="+", metavar="FILE.mcap", help="a log, or the files of a split recording")
-    p.add_argument("--to", required=True, choices=("npz", "csv", "parquet"), help="output format")
+    p.add_argument("--to", required=True, choices=EXPORT_FORMATS, help="output format")
     p.add_argument("--out", default=None, metavar="FILE", help="output file (default: the first input with the new suffix)")
     p.add_argument("--channels", action="append", default=None, metavar="NAMES",
                    help="only these channels (comma-separated, repeatable; default all)")
@@ -340,8 +344,6 @@ def _replay(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 
 def _export(cfg: dict[str, Any], args: argparse.Namespace) -> int:
-    if args.to == "parquet":
-        raise UsageError("--to parquet: not available (it would need pyarrow); use npz or csv")
     for f in args.files:
         _readable(f, "FILE")
     out = _output(args.out, "--out") if args.out else Path(args.files[0]).with_suffix("." + args.to)

@@ -107,7 +107,6 @@ def _one_line(capsys):
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["export", "X", "--to", "parquet"], "pyarrow"),
     (["export", "X", "--to", "npz", "--channels", "disk9_v"], "not in the log: disk9_v"),
     (["export", "X", "--to", "npz", "--out", "x.csv"], "--out must end in .npz"),
     (["export", "missing.mcap", "--to", "csv"], "cannot read"),

@@ -104,20 +104,28 @@ def test_an_unreadable_input_file_reads_the_same_in_every_command(argv, tmp_path
     assert err.endswith(f": cannot read '{path}': {why}\n"), err
 
 
-def test_python_warnings_reach_the_user_as_one_line(tmp_path):
-    """A truncated recording: the reader's warning is said in one line, without the
-    file name and source line of our code that raised it."""
+def _log(path: Path, n_blocks: int = 400) -> Path:
+    """A recording of one channel, disk1_v, 40 ms blocks at 25.6 kHz, and its speed."""
     from replay.writer import LogWriter
     from rig import wire
 
-    whole = tmp_path / "whole.mcap"
-    cal = wire.pb.Calibration(unit="m", sensitivity_v_per_unit=1.0, volts_per_count=1e-6)
-    with LogWriter(whole) as w:
-        for seq in range(400):
-            data = wire.sample_block("disk1_v", cal, seq * 40_000_000, 25600.0, seq,
+    cal = wire.pb.Calibration(unit="m", quantity="displacement", sensitivity_v_per_unit=1.0, volts_per_count=1e-6)
+    with LogWriter(path) as w:
+        for seq in range(n_blocks):
+            t0 = 1_700_000_000_000_000_000 + seq * 40_000_000
+            data = wire.sample_block("disk1_v", cal, t0, 25600.0, seq,
                                      np.round(1e3 * np.sin(np.arange(1024) * (0.1 + seq))))
             w.write(wire.topic("virtual", "sensor", "disk1_v"), "rig.v1.SampleBlock", data,
-                    log_ns=seq * 40_000_000, publish_ns=seq * 40_000_000, sequence=seq)
+                    log_ns=t0, publish_ns=t0, sequence=seq)
+            sp = wire.pb.Speed(t_ns=t0 + 20_000_000, rpm=3000.0, sequence=seq).SerializeToString()
+            w.write(wire.topic("virtual", "speed"), "rig.v1.Speed", sp, log_ns=t0, publish_ns=t0, sequence=seq)
+    return path
+
+
+def test_python_warnings_reach_the_user_as_one_line(tmp_path):
+    """A truncated recording: the reader's warning is said in one line, without the
+    file name and source line of our code that raised it."""
+    whole = _log(tmp_path / "whole.mcap")
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
     r = subprocess.run([sys.executable, "-m", "rig", "export", str(cut), "--to", "npz"],
@@ -294,3 +302,75 @@ def test_a_topic_changes_hands_only_after_its_publisher_fell_silent():
     assert g.admit("t", b"b", 6.9) == (False, False)
     assert g.admit("t", b"b", 7.0) == (True, True)        # a after 5 s of silence: b takes over
     assert g.skipped == 2
+
+
+# ---------------------------------------------------------------- small inconsistencies
+
+def test_an_exported_csv_reads_back_at_the_rate_it_was_recorded(tmp_path):
+    from rig.diagnose import load_channels
+
+    src = _log(tmp_path / "a.mcap", 50)
+    assert main(["export", str(src), "--to", "csv"]) == 0
+    _, fs, *_ = load_channels(tmp_path / "a.csv")
+    assert abs(fs - 25600.0) < 1e-3, fs
+
+
+def test_export_offers_only_the_formats_it_writes(capsys):
+    from replay.export import FORMATS
+    from rig.cli import EXPORT_FORMATS
+
+    assert EXPORT_FORMATS == FORMATS
+    with pytest.raises(SystemExit):
+        main(["export", "--help"])
+    assert "parquet" not in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main(["export", "x.mcap", "--to", "parquet"])
+    assert e.value.code == 2
+
+
+def test_recover_of_a_file_with_no_message_writes_nothing_and_says_so(tmp_path, capsys):
+    src = _log(tmp_path / "a.mcap", 5)
+    stub = tmp_path / "stub.mcap"
+    stub.write_bytes(src.read_bytes()[:100])
+    out = tmp_path / "out.mcap"
+    assert main(["recover", str(stub), str(out)]) == 2
+    assert "nothing to recover" in _one_line(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "stub.mcap"]
+    out.write_bytes(b"an earlier file")
+    assert main(["recover", str(stub), str(out)]) == 2
+    assert out.read_bytes() == b"an earlier file"                # left as it was
+    capsys.readouterr()
+    assert main(["recover", str(src), str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out and out.stat().st_size > 1000
+
+
+def test_printed_paths_can_be_pasted_into_the_next_command(tmp_path, capsys):
+    out = tmp_path / "my run.npz"
+    assert main(["simulate", "--rpm", "3000", "--duration", "0.1", "--out", str(out)]) == 0
+    (line,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("wrote ")]
+    assert shlex.split(line) == ["wrote", str(out)]
+
+
+@pytest.mark.parametrize("node", ["record", "run"])
+def test_ctrl_c_exits_130_as_an_interrupted_command_does(node, tmp_path):
+    import signal
+    import time
+
+    ep = _free_endpoint()
+    argv = {"record": ["record", "--out", str(tmp_path / "r.mcap")],
+            "run": ["run", "--rpm", "3000", "--duration", "60"]}[node]
+    ready = {"record": "record: rig/**", "run": "rig 'virtual'"}[node]
+    p = subprocess.Popen([sys.executable, "-m", "rig", *argv, "--set", f"bus.endpoint={ep}"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and not any(ready in ln for ln in lines):
+            lines.append(p.stderr.readline())
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 130, "".join(lines) + err
+    assert "Traceback" not in err and "SIGINT" in out + err, out + err
