@@ -51,14 +51,32 @@ def campbell_plot(camp, critical_rpm, stator_hz: float, path: Path) -> None:
     plt.close(fig)
 
 
+def channel_units(doc: dict) -> dict[str, str]:
+    """Each channel's engineering unit as a `rig diagnose` document gives it (its summary's
+    ``unit``, or the document's ``units``); '' where it says none."""
+    units = doc.get("units") or {}
+    return {name: (doc["summary"].get(name) or {}).get("unit") or units.get(name) or ""
+            for name in doc["windows"]}
+
+
+def plot_names(doc: dict) -> dict[str, str]:
+    """The file names of `rig diagnose`'s images, after the recording they show
+    (``<stem>_waterfall_<channel>.png``, ``<stem>_bode.png``): the plots of two recordings
+    analysed into one folder stay apart."""
+    stem = Path(doc.get("file") or "diagnose").stem
+    return {**{name: f"{stem}_waterfall_{name}.png" for name in doc["windows"]}, "bode": f"{stem}_bode.png"}
+
+
 def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: Path) -> list[Path]:
     """`rig diagnose` images: per channel a waterfall (rpm–frequency map, or time–frequency
     at steady speed) with the orders n·f_r and the f_M ± k·f_r found marked, and one Bode
-    plot (1X amplitude and phase lag against rpm) of all channels."""
+    plot (1X amplitude and phase lag against rpm), one column per unit (m and m/s never
+    share an axis). Named by ``plot_names``."""
     from .dsp import rpm_frequency_map, waterfall
 
     plt = _plt()
     out_dir = Path(out_dir)
+    names, units = plot_names(doc), channel_units(doc)
     paths = []
     nper = max(64, int(round(doc["window_s"] * fs)))
     steady = np.ptp(rpm) < 100.0
@@ -83,7 +101,7 @@ def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: 
         else:
             mesh = ax.imshow(db, aspect="auto", extent=(0, f_top, y[0] - 0.5, y[0] + 0.5),
                              cmap="viridis", vmin=top - 80, vmax=top)
-        fig.colorbar(mesh, ax=ax, label="amplitude (dB re 1 unit peak)")
+        fig.colorbar(mesh, ax=ax, label=f"amplitude (dB re 1 {units[name] or 'unit'} peak)")
         yw = np.asarray(yw)
         det = np.array([w["detected"] for w in ws], bool)
         line = np.array([w["f_m_hz"] is not None and not w["detected"] for w in ws], bool)
@@ -120,29 +138,34 @@ def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: 
         ax.set_title(f"{name}: waterfall" + (f", f_M ≈ {f_ref:.1f} Hz" if f_ref else ""))
         ax.legend(loc="upper right", fontsize=8, facecolor="0.3", labelcolor="w")
         fig.tight_layout()
-        p = out_dir / f"waterfall_{name}.png"
+        p = out_dir / names[name]
         fig.savefig(p, dpi=100)
         plt.close(fig)
         paths.append(p)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    for name, ws in doc["windows"].items():
-        r = np.array([w["rpm"] for w in ws])
-        o = np.argsort(r)
-        amp = np.array([w["amp_1x"] for w in ws])[o]
-        ph = np.array([w["phase_1x_deg"] for w in ws])[o]
-        a1.semilogy(r[o], amp, ".-", ms=3, lw=0.8, label=name)
-        a2.plot(r[o], ph, ".", ms=3)
-    a1.set_ylabel("1X amplitude (peak, channel units)")
-    a2.set_ylabel("1X phase lag (deg)")
-    a2.set_ylim(0, 360)
-    a2.set_yticks(range(0, 361, 90))
-    a2.set_xlabel("speed (rpm)")
-    a1.legend(fontsize=7, ncol=2)
-    a1.grid(alpha=0.3)
-    a2.grid(alpha=0.3)
-    a1.set_title("Bode plot (1X filtered vectors per window)")
+    by_unit: dict[str, list[str]] = {}
+    for name in doc["windows"]:
+        by_unit.setdefault(units[name], []).append(name)
+    fig, axes = plt.subplots(2, len(by_unit), figsize=(9 * len(by_unit), 7), sharex=True, squeeze=False)
+    for (unit, group), (a1, a2) in zip(by_unit.items(), axes.T):
+        for name in group:
+            ws = doc["windows"][name]
+            r = np.array([w["rpm"] for w in ws])
+            o = np.argsort(r)
+            amp = np.array([w["amp_1x"] for w in ws])[o]
+            ph = np.array([w["phase_1x_deg"] for w in ws])[o]
+            a1.semilogy(r[o], amp, ".-", ms=3, lw=0.8, label=name)
+            a2.plot(r[o], ph, ".", ms=3)
+        a1.set_ylabel(f"1X amplitude ({unit}, peak)" if unit else "1X amplitude (peak, channel units)")
+        a2.set_ylabel("1X phase lag (deg)")
+        a2.set_ylim(0, 360)
+        a2.set_yticks(range(0, 361, 90))
+        a2.set_xlabel("speed (rpm)")
+        a1.legend(fontsize=7, ncol=2)
+        a1.grid(alpha=0.3)
+        a2.grid(alpha=0.3)
+        a1.set_title("Bode plot (1X filtered vectors per window)" + (f": {unit}" if unit else ""))
     fig.tight_layout()
-    p = out_dir / "bode.png"
+    p = out_dir / names["bode"]
     fig.savefig(p, dpi=100)
     plt.close(fig)
     paths.append(p)

@@ -134,12 +134,13 @@ def test_cli_json_table_and_plots(tmp_path, record, capsys):
     assert s["f_m_found"] and abs(s["f_m_hz"] - F_M) < 0.5 and s["rpm_range"][1] > s["rpm_range"][0]
     assert not doc["summary"]["harm"]["f_m_found"]
     assert doc["summary"]["fm"]["at_f_m"]["ratio_upper"] == pytest.approx(0.25, rel=0.1)
-    for png in ("waterfall_fm.png", "waterfall_harm.png", "bode.png"):
+    for png in ("run_waterfall_fm.png", "run_waterfall_harm.png", "run_bode.png"):
         assert (tmp_path / png).stat().st_size > 10_000
 
 
 def _one_line(capsys) -> str:
-    err = capsys.readouterr().err
+    """The error line (a warning about the file may come before it, one line too)."""
+    err = "".join(ln for ln in capsys.readouterr().err.splitlines(True) if not ln.startswith("rig: warning: "))
     assert err.startswith("rig: error: ") and err.count("\n") == 1, err
     return err
 

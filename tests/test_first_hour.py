@@ -374,3 +374,29 @@ def test_ctrl_c_exits_130_as_an_interrupted_command_does(node, tmp_path):
         p.kill()
     assert p.returncode == 130, "".join(lines) + err
     assert "Traceback" not in err and "SIGINT" in out + err, out + err
+
+
+def test_diagnose_images_say_their_units_and_are_named_after_their_recording(tmp_path):
+    """m and m/s never share the Bode plot's amplitude axis, and the images of two
+    recordings analysed into one folder do not overwrite each other."""
+    import matplotlib.image
+
+    from rig.plots import diagnose_plots
+
+    fs, n = 2560.0, 2560 * 4
+    t = np.arange(n) / fs
+    chans = {"disk1_v": 1e-6 * np.sin(2 * np.pi * 50 * t), "frame3_v": 1e-4 * np.sin(2 * np.pi * 50 * t)}
+    ws = [{"t_start": float(k), "t_end": k + 1.0, "rpm": 3000.0 + k, "amp_1x": 1e-6 * (k + 1),
+           "phase_1x_deg": 10.0 * k, "detected": False, "ambiguous": False, "f_m_hz": None,
+           "sidebands": [], "threshold_sideband_db": 10.0} for k in range(4)]
+    paths = {}
+    for rec in ("a.mcap", "b.mcap"):
+        doc = {"file": str(tmp_path / rec), "window_s": 1.0, "f_m_reference_hz": None,
+               "windows": {c: ws for c in chans},
+               "summary": {"disk1_v": {"unit": "m"}, "frame3_v": {"unit": "m/s"}}}
+        paths[rec] = diagnose_plots(doc, chans, fs, np.full(n, 3000.0), tmp_path)
+    names = sorted(p.name for ps in paths.values() for p in ps)
+    assert names == sorted(f"{r}_{k}.png" for r in "ab" for k in ("waterfall_disk1_v", "waterfall_frame3_v", "bode"))
+    one = matplotlib.image.imread(tmp_path / "a_waterfall_disk1_v.png")
+    bode = matplotlib.image.imread(tmp_path / "a_bode.png")
+    assert bode.shape[1] > 1.8 * one.shape[1]               # a column per unit
