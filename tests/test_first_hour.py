@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rig.cli import main
+from test_bus import _free_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -179,14 +180,6 @@ def test_the_first_call_says_it_compiles_and_its_speed_leaves_the_compile_out(ou
 
 # ---------------------------------------------------------------- one rig id, one publisher
 
-def _free_endpoint() -> str:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def test_a_second_rig_run_with_the_same_id_is_refused_naming_rig_id(tmp_path):
     ep = _free_endpoint()
     rig = [sys.executable, "-m", "rig", "run", "--set", f"bus.endpoint={ep}", "--ramp", "1000:1500"]
@@ -229,6 +222,14 @@ def test_of_two_publishers_started_together_exactly_one_keeps_the_id():
         b.close()
 
 
+def test_a_source_mark_reads_back():
+    from rig import wire
+
+    assert wire.source_of(wire.source_mark("ab12")) == b"ab12"
+    assert wire.source_of(wire.replay_mark(b"r1", 3, 4)) == b"replay/r1"
+    assert wire.source_of(None) == wire.source_of(b"other") == b""
+
+
 def test_the_recorder_keeps_one_source_per_topic_and_sums_up_its_gaps(tmp_path):
     """Two publishers as one rig (no claim: an older rig, a router that was slow to pass
     the token): the recorder writes the first one's blocks only, says once that a second
@@ -236,7 +237,7 @@ def test_the_recorder_keeps_one_source_per_topic_and_sums_up_its_gaps(tmp_path):
     import signal
     import time
 
-    from rig import bus, wire
+    from rig import bus
     from rig import wire_pb2 as pb
 
     ep = _free_endpoint()
@@ -252,7 +253,7 @@ def test_the_recorder_keeps_one_source_per_topic_and_sums_up_its_gaps(tmp_path):
         def put(pub, s, q, t0_ms):
             m = pb.SampleBlock(channel="disk1_v", t0_ns=t0_ms * 10**6, sample_rate_hz=25600.0, sequence=q)
             m.counts.extend(range(16))
-            pub.put(m.SerializeToString(), attachment=wire.source_mark(str(s.zid())))
+            pub.put(m.SerializeToString(), attachment=b"rig.source/" + str(s.zid()).encode())   # wire.source_mark
 
         put(p1, s1, 0, 0)
         time.sleep(0.5)                             # the first publisher is the first heard
