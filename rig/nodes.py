@@ -73,8 +73,9 @@ def _status_printer():
 def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
         record: Path | None, zenoh_config: str | None, faults=(), fault_seed: int = 0,
         scenario: dict | None = None, view: bool = False) -> int:
-    """The live rig; with ``record`` a recorder process is started first and stopped last;
-    with ``view`` a ``rig view`` (where it shows is its own default) that ends with the rig.
+    """The live rig; with ``record`` a recorder process, started once the model is built
+    and the rig id is the rig's on the bus (``bus.Claim``), stopped last; with ``view`` a
+    ``rig view`` (where it shows is its own default) that ends with the rig.
     ``faults``/``fault_seed``/``scenario``: a scenario's (rig.scenario), for RigSource."""
     session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
     claim = bus.Claim(session, rig_id)        # checked once the model is built: the wait overlaps it
