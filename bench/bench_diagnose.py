@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_diagnose.py [--minutes 10] [--from FILE.npz] [--keep DIR]
 
-Writes a synthetic recording in the DESIGN.md NPZ layout (the paper's run, Fig. 22: 1000 →
+Writes a synthetic recording in the NPZ layout of docs/design.md (the paper's run, Fig. 22: 1000 →
 7000 → 1000 rpm; eight channels with 1X through two criticals, 2X–5X, a roller-pass family,
 and above 3400 rpm the 3# Frame line f_M = 337.6 Hz with f_M ± f_r and ± 2 f_r; white
 noise), then times in the same run: `rig diagnose FILE --json OUT` (load, every window of

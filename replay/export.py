@@ -1,6 +1,6 @@
 """``rig export``: a log's channels on one time grid, as the files ``rig diagnose`` reads.
 
-Layouts (DESIGN.md, "Data from elsewhere"):
+Layouts (docs/design.md, "Files"):
 
 - NPZ: ``fs`` (Hz, 0-d), one 1-D array per channel, ``rpm`` (same length), ``keyphasor``
   (pulse times, s, on the same clock); also 0-d ``start_ns`` (epoch ns of the first

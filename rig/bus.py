@@ -1,6 +1,6 @@
 """Zenoh plumbing: the only module of the project that imports zenoh.
 
-Default setup (DESIGN.md): a peer session on ``tcp/127.0.0.1:7447``, listening there when
+Default setup (docs/design.md): a peer session on ``tcp/127.0.0.1:7447``, listening there when
 the port is free and connecting to it otherwise, multicast scouting off, every other
 listener on loopback too, so nodes started in any order on one machine find each other
 and nothing is reachable from outside. ``--zenoh-config FILE`` (JSON5) replaces all of it.

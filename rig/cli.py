@@ -112,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("diagnose", parents=[common],
                        help="1X, f_M and f_M ± k·f_r per window from a recording")
     p.add_argument("file", metavar="FILE", nargs="?", default=None,
-                   help="recording: .mcap, .npz or .csv (layouts in DESIGN.md)")
+                   help="recording: .mcap, .npz or .csv (layouts in docs/design.md)")
     p.add_argument("--live", action="store_true",
                    help="subscribe to the rig on zenoh and publish reports on rig/<id>/diag/<channel>")
     p.add_argument("--hop", type=float, default=0.5, metavar="S", help="with --live: a report every S s (default 0.5)")

@@ -65,7 +65,7 @@ def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = 
 
 def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] | None = None,
              duration: float, fs: float | None = None, out: Path, rig_id: str = "virtual") -> int:
-    """Offline run as fast as possible: NPZ with the keys of DESIGN.md, or the MCAP file
+    """Offline run as fast as possible: NPZ with the keys of docs/design.md, or the MCAP file
     the live rig's recorder would write."""
     from sim.calibrate import result_ratios
     from sim.simulate import Profile, Simulator

@@ -38,7 +38,7 @@ def _is_sim_truth(name: str) -> bool:
 def load_channels(path: str | Path, channels: Sequence[str] | None = None
                   ) -> tuple[dict[str, np.ndarray], float, np.ndarray | None, np.ndarray | None, dict]:
     """Read a recording: (channels {name: 1-D array}, fs (Hz), rpm per sample or None,
-    keyphasor pulse times (s) or None, meta). Layouts in DESIGN.md: NPZ with ``fs``, one
+    keyphasor pulse times (s) or None, meta). Layouts in docs/design.md: NPZ with ``fs``, one
     1-D array per channel and ``rpm`` or ``keyphasor`` (pulse times); CSV with a header,
     ``time`` (s), ``rpm`` (or a ``keyphasor`` tach signal column) and one column per
     channel. Raises ValueError with one line naming the file."""

@@ -66,7 +66,7 @@ class Result:
     shaft_angle: np.ndarray | None = None   # rad, integrated from speed (keyphasor, runout)
 
     def to_npz_dict(self) -> dict[str, np.ndarray]:
-        """The NPZ layout of DESIGN.md: t, rpm, <station>_<y|z>, <station>_<y|z>_vel, ..."""
+        """The NPZ layout of docs/design.md: t, rpm, <station>_<y|z>, <station>_<y|z>_vel, ..."""
         out = {"t": self.t, "rpm": self.rpm}
         for k, a in self.y.items():
             out[k] = a
