@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .reader import Log, load_log
+from .reader import Log, grid_problem, load_log
 
 FORMATS = ("npz", "csv")
 
@@ -61,6 +61,8 @@ def to_grid(log: Log) -> Grid:
     t0 = min(c.t0_s for c in log.channels.values())
     k0 = {name: int(round((c.t0_s - t0) * fs)) for name, c in log.channels.items()}
     n = max(k0[name] + len(c.values) for name, c in log.channels.items())
+    if why := grid_problem(n, max(len(c.values) for c in log.channels.values()), fs):
+        raise ValueError(f"input: the channels do not overlap in time: on one grid {why}")
     values = {}
     for name, c in log.channels.items():
         a = np.full(n, np.nan)

@@ -8,6 +8,11 @@ where the readable part ends; ``batches()`` then decompresses chunk by chunk and
 every complete message. A chunk cut by the end of the file is decompressed as far as its
 bytes go (zstd decodes block by block), so even its complete messages come back.
 
+A file is untrusted input: a chunk is decompressed only when the size its header declares,
+and the content size its compression frame declares, are within ``MAX_CHUNK_BYTES``, and
+what comes out must be exactly the declared size (zstd frames carry their own content
+size, which the decoder would otherwise allocate whatever the file is).
+
 What was lost is said in a ``FileReport``: messages recovered, messages the file's
 statistics announced (only a finished file has them), and the byte where the damage
 starts. Two kinds of damage: ``truncated`` (the file ends early, or in zeros, as after a
@@ -47,6 +52,11 @@ _MSG = struct.Struct("<HIQQ")          # channel id, sequence, log_time, publish
 _CHUNK = struct.Struct("<QQQI")        # message_start_time, message_end_time, uncompressed_size, crc
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
+
+# The largest chunk (uncompressed) that is decompressed. Writers close chunks at a few MB
+# (ours at 1 MiB, the mcap package's default 1 MiB); a chunk declaring more is refused as
+# corrupt rather than given the memory it asks for.
+MAX_CHUNK_BYTES = 64 << 20
 
 
 class LogMessage(NamedTuple):
@@ -168,6 +178,7 @@ class McapFile:
         self.channels: dict[int, Channel] = {}
         self.metadata: list[Metadata] = []
         self.chunks: list[ChunkInfo] = []
+        self.at = 0                  # offset of the record ``batches()`` yielded last (for messages)
         self._loose: list[tuple[int, int]] = []     # (offset, end) of messages outside chunks
         self._items: list[tuple[str, int, int, bool]] = []   # (kind, offset, end, complete), file order
         self._walk()
@@ -317,6 +328,7 @@ class McapFile:
                 if out:
                     t = out[0].log_ns
                     self.report.last_ns = t if self.report.last_ns is None else max(t, self.report.last_ns)
+                    self.at = pos
                     yield t, out
             else:
                 out = self._chunk(pos, end, complete)
@@ -327,6 +339,7 @@ class McapFile:
                     last = max(m.log_ns for m in out)
                     if self.report.last_ns is None or last > self.report.last_ns:
                         self.report.last_ns = last
+                    self.at = pos
                     yield _CHUNK.unpack_from(buf, pos + _REC.size)[0], out
         # the cut chunk's messages are counted; close the report
         self._sort_damage()
@@ -341,6 +354,9 @@ class McapFile:
         out: list[LogMessage] = []
         try:
             _start, _end, usize, crc = _CHUNK.unpack_from(buf, body)
+            if usize > MAX_CHUNK_BYTES:
+                raise ValueError(f"declares {usize} bytes uncompressed (more than the {MAX_CHUNK_BYTES} "
+                                 f"a chunk may hold here)")
             comp, p = _string(buf, body + _CHUNK.size)
             if p + 8 > end:
                 raise ValueError("chunk header cut")
@@ -351,12 +367,12 @@ class McapFile:
             # while holding the GIL, which stalls a replay's due messages for milliseconds
             data = os.pread(self._f.fileno(), min(p + 8 + clen, end) - (p + 8), p + 8)
             if not complete:
-                raw = _partial(comp, data)
+                raw = _partial(comp, data, MAX_CHUNK_BYTES)
             else:
                 raw = _decompress(comp, data, usize)
                 if crc and zlib.crc32(raw) != crc:
                     raise ValueError("CRC mismatch")
-        except (ValueError, struct.error, UnicodeDecodeError, zstandard.ZstdError) as e:
+        except (ValueError, struct.error, UnicodeDecodeError, zstandard.ZstdError, RuntimeError) as e:
             self.report.lost_chunks += 1
             if complete:
                 self._damage(pos, "corrupt", f"chunk {e}")
@@ -406,27 +422,56 @@ def _zeros(buf, pos: int, end: int, step: int = 1 << 20) -> bool:
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    """A whole chunk's records: exactly ``size`` bytes (its header's uncompressed size, at
+    most ``MAX_CHUNK_BYTES``), or ValueError. The frame's own content size is checked
+    before anything is allocated for it."""
     if compression == "":
-        return data
-    if compression == "zstd":
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        try:
-            import lz4.frame
-        except ImportError:
-            raise ValueError("lz4 compression (the lz4 package is not installed)") from None
-        return lz4.frame.decompress(data)
-    raise ValueError(f"unknown compression '{compression}'")
+        raw = data
+    elif compression == "zstd":
+        declared = zstandard.frame_content_size(data)
+        if declared > size:
+            raise ValueError(f"zstd frame declares {declared} bytes, the chunk header {size}")
+        raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
+        lz4 = _lz4()
+        declared = lz4.get_frame_info(data)["content_size"]
+        if declared > size:
+            raise ValueError(f"lz4 frame declares {declared} bytes, the chunk header {size}")
+        d = lz4.LZ4FrameDecompressor()
+        raw = d.decompress(data, max_length=size + 1)
+    else:
+        raise ValueError(f"unknown compression '{compression}'")
+    if len(raw) != size:
+        raise ValueError(f"decompresses to {len(raw)} bytes{'+' if len(raw) > size else ''}, "
+                         f"its header says {size}")
+    return raw
 
 
-def _partial(compression: str, data) -> bytes:
-    """As much of a cut chunk as decompresses (whole zstd blocks)."""
+def _lz4():
+    try:
+        import lz4.frame
+    except ImportError:
+        raise ValueError("lz4 compression (the lz4 package is not installed)") from None
+    return lz4.frame
+
+
+def _partial(compression: str, data, limit: int) -> bytes:
+    """As much of a cut chunk as decompresses (whole zstd blocks), at most ``limit`` bytes:
+    the input goes in pieces of 256 bytes, which hold at most 64 zstd blocks of at most
+    128 KiB each, so the output never runs more than 8 MiB past the limit."""
     data = bytes(data)
     if compression == "":
-        return data
-    if compression == "zstd":
-        try:
-            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
-        except zstandard.ZstdError:
-            return b""
-    return b""   # lz4 frames are not decoded in part
+        return data[:limit]
+    if compression != "zstd":
+        return b""   # lz4 frames are not decoded in part
+    d = zstandard.ZstdDecompressor().decompressobj()
+    out = bytearray()
+    step = 256
+    try:
+        for a in range(0, len(data), step):
+            out += d.decompress(data[a:a + step])
+            if len(out) > limit:
+                return bytes(out[:limit])
+    except zstandard.ZstdError:
+        pass
+    return bytes(out)

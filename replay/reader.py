@@ -9,6 +9,12 @@ filtered by topic and time: what ``rig replay`` and ``rig recover`` consume.
 ``load_log(paths)`` places every sample block by its first-sample time on one clock, so
 channels line up sample for sample and a lost block is a run of NaN where it was, not a
 shift of what follows.
+
+A log is untrusted input: a message that does not decode, or a sample block whose rate is
+not a DAQ's (``rig.wire.block_problem``), makes the file corrupt (one line naming the
+file and the chunk); the arrays are sized from the samples actually read, and a block
+whose time would stretch a channel's grid far beyond them (``grid_problem``) is refused
+rather than given the memory for the gap.
 """
 
 from __future__ import annotations
@@ -210,15 +216,36 @@ def load_log(paths: str | Path | Sequence[str | Path], *, channels: Sequence[str
     return log
 
 
+# A channel's grid holds its samples and the gaps between them as NaN; the gaps may hold
+# up to three times the samples read plus GAP_S seconds (a recorder's outage, split files
+# with a pause between them). More is a block whose time is wrong, or two logs.
+GAP_S = 600.0
+# The first allocation of a channel's grid is the log's announced span (its chunk headers)
+# up to this many samples (≈ 10 min at 25.6 kHz); past it the grid grows with what is read.
+PREALLOCATE = 1 << 24
+
+
+def grid_problem(span: int, received: int, fs: float) -> str | None:
+    """Why a grid of ``span`` samples is too long for ``received`` samples at ``fs``, or None."""
+    allowed = 4 * received + int(fs * GAP_S)
+    if span <= allowed:
+        return None
+    return (f"its samples would span {span / fs:.6g} s holding {received / fs:.6g} s of data "
+            f"(gaps of more than 3 × the data + {GAP_S:g} s: a block's time is wrong, or these are "
+            f"two logs to read separately)")
+
+
 class _Track:
     """One channel's samples as they arrive: placed by first-sample time in a float array
-    allocated once for the whole log (from its announced span) and grown only if needed,
-    so no per-block arrays are kept (fresh memory is slow to touch on some machines)."""
+    allocated once for the log's announced span (up to ``PREALLOCATE``) and grown only if
+    needed, so no per-block arrays are kept (fresh memory is slow to touch on some
+    machines)."""
 
     def __init__(self, m: pb.SampleBlock, span_ns: int):
         self.m0, self.fs, self.origin = m, m.sample_rate_hz, m.t0_ns
-        n = int(span_ns * self.fs / 1e9) + 2 * len(m.counts) + 1
+        n = min(int(max(span_ns, 0) * self.fs / 1e9), PREALLOCATE) + 2 * len(m.counts) + 1
         self.values = np.full(max(n, len(m.counts)), np.nan)
+        self.received = 0
         self.lo, self.hi = len(self.values), 0
         self.shift = 0                                   # index of ``origin`` in ``values``
         self.cals: list[pb.Calibration] = [m.calibration]
@@ -230,6 +257,11 @@ class _Track:
             self.cals.append(m.calibration)
         counts = np.array(m.counts, np.float64)
         i = int(round((m.t0_ns - self.origin) * self.fs / 1e9)) + self.shift
+        self.received += len(counts)
+        if self.placed:
+            span = max(self.hi, i + len(counts)) - min(self.lo, i)
+            if why := grid_problem(span, self.received, self.fs):
+                raise ValueError(f"channel {m.channel}: a block at t0_ns {m.t0_ns}: {why}")
         if i < 0:                                        # earlier than the first block seen
             grow = -i + len(counts)
             self.values = np.concatenate([np.full(grow, np.nan), self.values])
@@ -238,7 +270,7 @@ class _Track:
             self.placed = [(j + grow, n, k) for j, n, k in self.placed]
             i += grow
         if i + len(counts) > len(self.values):           # later than the log announced
-            self.values = np.concatenate([self.values, np.full(max(len(self.values) // 4, i + len(counts)
+            self.values = np.concatenate([self.values, np.full(max(len(self.values) // 2, i + len(counts)
                                                                    - len(self.values)), np.nan)])
         self.values[i:i + len(counts)] = counts
         self.lo, self.hi = min(self.lo, i), max(self.hi, i + len(counts))
@@ -277,22 +309,25 @@ def _load(lf: LogFiles, channels: Sequence[str] | None, engineering: bool) -> Lo
     pulses: list[int] = []
     truth: list[pb.GroundTruth] = []
     status: list[dict] = []
-    for m in (m for _, batch in lf.batches() for m in batch):
+    for f, m in ((f, m) for f in lf.files for _, batch in f.batches() for m in batch):
         cls = wire.BY_SCHEMA.get(m.schema)
         if cls is None:
             continue
         try:
             msg = wire.decode(cls, m.data)
+            if isinstance(msg, pb.SampleBlock):
+                if why := wire.block_problem(msg):
+                    raise ValueError(f"block: {why}")
+                if want is not None and msg.channel not in want:
+                    continue
+                tr = tracks.get(msg.channel)
+                if tr is None:
+                    tr = tracks[msg.channel] = _Track(msg, span_ns)
+                tr.add(msg)
         except ValueError as e:
-            raise ValueError(f"input: {m.topic} at log time {m.log_ns}: {e}") from None
-        if isinstance(msg, pb.SampleBlock):
-            if want is not None and msg.channel not in want:
-                continue
-            tr = tracks.get(msg.channel)
-            if tr is None:
-                tr = tracks[msg.channel] = _Track(msg, span_ns)
-            tr.add(msg)
-        elif isinstance(msg, pb.Speed):
+            raise ValueError(f"input: '{f.path}' is corrupt in the record at byte {f.at}: {m.topic} at log time "
+                             f"{m.log_ns}: {e}") from None
+        if isinstance(msg, pb.Speed):
             speed.append((msg.t_ns, msg.rpm))
         elif isinstance(msg, pb.Keyphasor):
             pulses.extend(msg.pulse_ns)

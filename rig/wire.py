@@ -127,6 +127,21 @@ def sample_block(channel: str, cal: pb.Calibration, t0_ns: int, fs_hz: float, se
     return m.SerializeToString()
 
 
+# What a SampleBlock from a file or the bus may claim before it sizes anything: a DAQ
+# samples at 1 Hz .. 10 MHz.
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1e7
+
+
+def block_problem(m: pb.SampleBlock) -> str | None:
+    """Why a decoded SampleBlock cannot be placed on a time axis (one phrase), or None."""
+    fs = m.sample_rate_hz
+    if not MIN_RATE_HZ <= fs <= MAX_RATE_HZ:         # NaN fails too
+        return f"sample_rate_hz {fs:g} is outside {MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} Hz"
+    if not m.channel:
+        return "no channel name"
+    return None
+
+
 def counts_to_units(x: np.ndarray, c: pb.Calibration, channel: str) -> np.ndarray:
     """In place: counts (float64) → engineering units, ``(x · volts_per_count − offset_v) /
     sensitivity_v_per_unit``; NaN (a gap) stays NaN. Refuses, naming ``channel``, a zero
