@@ -20,7 +20,6 @@ rather than given the memory for the gap.
 from __future__ import annotations
 
 import heapq
-import json
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -98,7 +97,7 @@ class LogFiles:
         for name, data in self.metadata().items():
             if name.startswith("rig/") and name.endswith("/meta"):
                 try:
-                    return {k: json.loads(v) for k, v in data.items()}
+                    return {k: wire.json_value(v) for k, v in data.items()}
                 except ValueError:
                     continue
         return {}

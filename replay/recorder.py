@@ -441,9 +441,9 @@ def _fetch_meta(session, rig: str, log) -> tuple[str, dict[str, str]] | None:
         log(f"record: rig '{rig}' did not answer on rig/{rig}/meta; file has no calibration record")
         return None
     try:
-        meta = json.loads(raw)
-    except ValueError:
-        log(f"record: rig/{rig}/meta is not JSON; skipped")
+        meta = wire.json_value(raw)
+    except ValueError as e:
+        log(f"record: rig/{rig}/meta: {e}; skipped")
         return None
     if not isinstance(meta, dict) or "rig_id" not in meta:
         log(f"record: rig/{rig}/meta has no rig_id; skipped")

@@ -23,6 +23,7 @@ cut destroyed in flight. At the end of the log it waits until they have it all.
 from __future__ import annotations
 
 import collections
+import contextlib
 import gc
 import json
 import queue
@@ -139,7 +140,7 @@ def received(session, timeout_s: float = 1.0) -> dict[str, dict]:
     out = {}
     for raw in bus.query_all(session, RECEIVED_KEYS, timeout_s):
         try:
-            a = json.loads(raw)
+            a = wire.json_value(raw)
             out[str(a["id"])] = {"keys": bus.key_filter(str(a["keys"])),
                                  "received": {str(k): int(v) for k, v in a["received"].items()}}
         except (ValueError, KeyError, TypeError, AttributeError):
@@ -432,7 +433,8 @@ def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
             if not opts.max_speed:
                 lags.append(clock() - player.due(m))
             if m.schema == "rig.v1.Speed":
-                rpm = pb.Speed.FromString(m.data).rpm
+                with contextlib.suppress(*wire.DECODE_ERRORS):    # the log's bytes go out as they are
+                    rpm = pb.Speed.FromString(m.data).rpm
         if stop.is_set() and out.reason == "end of log":
             out.reason = stop.reason or "stopped"
         wall_s = clock() - t_start

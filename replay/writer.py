@@ -18,7 +18,8 @@ from rig import wire
 
 from .mcapwriter import McapWriter
 
-PROFILE = "rig.v1"   # MCAP header profile: "protobuf messages of rig/wire.proto"
+PROFILE = "rig.v1"
+_U64_MAX = (1 << 64) - 1   # MCAP header profile: "protobuf messages of rig/wire.proto"
 
 
 def split_name(path: Path, index: int) -> Path:
@@ -103,7 +104,9 @@ class LogWriter:
         ch = self._channel(topic, schema)
         if self._first_log_ns is None:
             self._first_log_ns = log_ns
-        self._w.add_message(ch, log_time=log_ns, data=data, publish_time=publish_ns,
+        # publish_time is the message's own claim (its first sample's time): a negative one
+        # from a hostile publisher is written as 0, not allowed to stop the writer
+        self._w.add_message(ch, log_time=log_ns, data=data, publish_time=min(max(publish_ns, 0), _U64_MAX),
                             sequence=sequence & 0xFFFFFFFF)
         self.messages += 1
         self._pending += 1

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import zenoh
 
+from .config import is_loopback
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # zenoh's own default waits 1 s, then 2 s, then every 4 s between attempts: a router back
 # after 5 s of outage is joined up to 4 s later. Ours: 0.1 s, 0.2 s, then every 0.5 s, so a
@@ -56,6 +58,11 @@ REJOIN_S = 5.0
 # own lease: examples/zenoh set the same.
 LEASE_MS = 3000
 KEEP_ALIVE = 4          # zenoh's default: a keep-alive every 0.75 s on an idle link
+# The largest message a session takes from a link (zenoh's default is 1 GiB): the rig's
+# largest is its meta answer (~20 kB), a block is ~4 kB. A bigger one is dropped by zenoh.
+MAX_MESSAGE_BYTES = 16 << 20
+# What one Inbox may hold waiting, besides its item count: 64 MB is ~16 000 blocks
+INBOX_BYTES = 64 << 20
 
 
 class BusError(ValueError):
@@ -79,6 +86,7 @@ def _base_config() -> zenoh.Config:
     c.insert_json5("transport/shared_memory/enabled", "false")
     c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     c.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
+    c.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     return _with_retry(c)
 
 
@@ -107,15 +115,36 @@ def lease_s(zenoh_config: str | Path | None = None) -> float:
     return json.loads(c.get_json("transport/link/tx/lease")) / 1e3
 
 
+def listens_beyond_loopback(c: zenoh.Config) -> list[str]:
+    """The endpoints a session of config ``c`` listens on that other machines can reach
+    (zenoh's own default for a peer or a router listens on every interface)."""
+    mode = json.loads(c.get_json("mode") or '"peer"') or "peer"
+    listen = json.loads(c.get_json("listen/endpoints"))
+    if isinstance(listen, dict):
+        listen = listen.get(mode) or []
+    return [str(e) for e in listen or [] if not is_loopback(str(e))]
+
+
+def _say_exposure(where: list[str], why: str) -> None:
+    if where:
+        print(f"zenoh: listening beyond this machine on {', '.join(where)} ({why}); anyone who reaches "
+              f"it may publish and subscribe unless the router's access control says otherwise "
+              f"(docs/telemetry.md, Security)", file=sys.stderr, flush=True)
+
+
 def open_session(zenoh_config: str | Path | None = None, *,
                  endpoint: str | None = None) -> zenoh.Session:
-    """Open a session: the user's config file, else listen on ``endpoint`` or connect to it."""
+    """Open a session: the user's config file, else listen on ``endpoint`` or connect to it.
+    A session that listens beyond loopback says so on stderr, once."""
     if zenoh_config is not None:
+        c = load_zenoh_config(zenoh_config)
+        _say_exposure(listens_beyond_loopback(c), f"as {zenoh_config} says")
         try:
-            return zenoh.open(load_zenoh_config(zenoh_config))
+            return zenoh.open(c)
         except zenoh.ZError as e:
             raise BusError(f"zenoh config '{zenoh_config}': {_why(e)}") from None
     endpoint = endpoint or DEFAULT_ENDPOINT
+    _say_exposure([] if is_loopback(endpoint) else [endpoint], "bus.endpoint")
     c = _base_config()
     c.insert_json5("listen/endpoints", json.dumps([endpoint]))
     try:
@@ -205,6 +234,9 @@ class Inbox:
 
     ``drop_when_full=True`` is for consumers that must never slow the rig down (the
     viewer): a sample that finds the queue full is dropped and counted in ``dropped``.
+    Full means ``maxsize`` items or ``max_bytes`` of payload waiting, whichever comes first
+    (a publisher of large messages cannot make it hold more than ``max_bytes``); the bytes
+    are counted in and out by the one thread on each side, so no lock is taken.
 
     The queue is a deque and two events, not a ``queue.Queue``: at ``rig replay --max``
     ~30 k samples a second pass through here, and ``get_batch`` takes all that waits at
@@ -214,9 +246,10 @@ class Inbox:
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, maxsize: int = 4096, *,
-                 drop_when_full: bool = False):
-        self.maxsize = maxsize
+                 drop_when_full: bool = False, max_bytes: int = INBOX_BYTES):
+        self.maxsize, self.max_bytes = maxsize, max_bytes
         self.dropped = 0
+        self._bytes_in = self._bytes_out = 0     # written by zenoh's thread / by the consumer
         self._items: collections.deque = collections.deque()
         self._drop = drop_when_full
         self._closed = threading.Event()
@@ -231,23 +264,33 @@ class Inbox:
         item = (str(sample.key_expr), schema_of(sample), sample.payload.to_bytes(), time.time_ns(),
                 None if att is None else att.to_bytes())
         items = self._items
-        if len(items) >= self.maxsize:
+        if self._full():
             if self._drop:
                 self.dropped += 1
                 return
             # wait for room (back-pressure), but not past close(): a consumer that has
             # stopped reading must not leave zenoh's thread blocked forever
-            while len(items) >= self.maxsize:
+            while self._full():
                 if self._closed.is_set():
                     return
                 self._room.clear()
                 self._producer_waits = True
-                if len(items) >= self.maxsize:
+                if self._full():
                     self._room.wait(0.1)
                 self._producer_waits = False
+        self._bytes_in += len(item[2])
         items.append(item)
         if self._consumer_waits:
             self._ready.set()
+
+    def _full(self) -> bool:
+        n = len(self._items)
+        return n >= self.maxsize or (n > 0 and self.queued_bytes >= self.max_bytes)
+
+    @property
+    def queued_bytes(self) -> int:
+        """Payload bytes waiting (an item taken is counted out when taken)."""
+        return self._bytes_in - self._bytes_out
 
     def _wait(self, timeout_s: float) -> bool:
         """Wait until something is queued (or the timeout passes); True when it is."""
@@ -272,6 +315,7 @@ class Inbox:
         if not self._wait(timeout_s):
             return None
         item = self._items.popleft()
+        self._bytes_out += len(item[2])
         self._taken()
         return item
 
@@ -282,6 +326,7 @@ class Inbox:
         items = self._items
         pop = items.popleft
         out = [pop() for _ in range(min(len(items), max_items))]
+        self._bytes_out += sum(len(it[2]) for it in out)
         self._taken()
         return out
 

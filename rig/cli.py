@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rig.config import ConfigError, load_config
+from rig.config import ConfigError, is_loopback, load_config
 
 
 class UsageError(ValueError):
@@ -24,6 +24,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = args.config if args.config is not None else args.top_config
         cfg = load_config(config, [*args.top_set, *args.set])
+        _exposure(cfg, [*args.top_set, *args.set])
         return int(args.handler(cfg, args))
     except (ConfigError, UsageError) as e:  # before ValueError: both are ValueErrors
         return _error(str(e))
@@ -381,6 +382,15 @@ def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
                            web_port=args.web_port, memory_limit=args.memory_limit, opt=opt,
                            duration_s=args.duration, exit_when_finished=args.exit_when_finished,
                            zenoh_config=args.zenoh_config)
+
+
+def _exposure(cfg: dict[str, Any], sets: list[str]) -> None:
+    """A bus endpoint beyond loopback only when the command line names it (``--set``): a
+    shared ``--config`` file cannot open the rig to the network."""
+    ep = cfg["bus"]["endpoint"]
+    if not is_loopback(ep) and not any(s.partition("=")[0].strip() == "bus.endpoint" for s in sets):
+        raise UsageError(f"bus.endpoint '{ep}' (from --config) listens beyond this machine: give it on the "
+                         f"command line (--set bus.endpoint={ep}) to mean it")
 
 
 def _ramp(text: str) -> tuple[float, float]:

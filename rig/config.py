@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import datetime
+import ipaddress
 import json
 import math
 import operator
@@ -90,6 +91,21 @@ _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str:
 
 class ConfigError(ValueError):
     """A bad configuration; the message is one line naming the key or file."""
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Does a zenoh endpoint (``proto/host:port``, ``unixsock-stream/path``) stay on this
+    machine? A host name other than localhost counts as not (it may resolve anywhere)."""
+    proto, _, addr = endpoint.partition("/")
+    if proto.startswith("unixsock") or proto == "vsock":
+        return True
+    host = addr.split("#")[0].rpartition(":")[0].strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def load_config(path: str | Path | None = None, sets: Sequence[str] = ()) -> dict[str, Any]:

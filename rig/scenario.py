@@ -20,7 +20,8 @@ campaign`` runs many. The format (every table optional but ``[profile]``)::
     scale = 1.0                       # × every sensor and DAQ noise level
 
     [config]                          # rig config overrides, as --set (dotted keys or tables)
-    "bearing3.clearance" = 0.0
+    "bearing3.clearance" = 0.0        # never bus.*, rig.id or run.*: where a session listens,
+                                      # its keys and how it runs are the command line's
 
     [[fault]]                         # physics (sim.faults) or sensor (sensors.faults)
     type = "clearance"
@@ -56,6 +57,9 @@ from .config import apply_sets, read_toml
 NOISE_KEYS = (("sensors", "probe", "noise_density"), ("sensors", "pickup", "noise_density"),
               ("daq", "probe_noise_floor"), ("daq", "pickup_noise_floor"), ("sensors", "speed", "noise_rpm"))
 _TABLES = {"scenario", "profile", "noise", "config", "fault"}
+# what a shared file may not set: the bus (where a session listens), the rig's id (its keys)
+# and the run (pacing, real-time scheduling)
+_COMMAND_LINE_ONLY = ("bus", "rig.id", "run")
 
 
 @dataclass
@@ -167,6 +171,10 @@ def parse_scenario(doc: dict, *, name: str = "scenario", source: str | None = No
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale >= 0):
         raise ValueError(f"noise.scale must be a number >= 0 (got {scale!r})")
     config = _flatten(_table(doc, "config"), "")
+    for k in config:
+        if any(k == p or k.startswith(p + ".") for p in _COMMAND_LINE_ONLY):
+            raise ValueError(f"config.{k}: a scenario cannot set bus.*, rig.id or run.* (the command line "
+                             f"does: --set, --zenoh-config)")
     faults_raw = doc.get("fault", [])
     if not isinstance(faults_raw, list) or not all(isinstance(f, dict) for f in faults_raw):
         raise ValueError("fault must be an array of tables ([[fault]])")

@@ -14,6 +14,11 @@ and go out as a Rerun recording laid out by the blueprint of ``blueprint()``:
   deflection shape of rotor and casing in 3D;
 - alerts and status (lags, rates, drops, memory).
 
+The bus is untrusted: a message the viewer cannot use (bytes that do not decode, a block
+whose rate is not a DAQ's, a time more than ``MAX_SPAN_S`` from the session's clock, a
+report of the wrong shape) is counted and skipped, and at most ``MAX_CHANNELS`` channels
+and diagnostic channels are kept, each ring at most ``MAX_RING`` samples.
+
 Memory: temporal data are bounded by rate (≈ 0.1 MB/s) and the viewer drops its oldest
 data at ``--memory-limit``; plots that are not over time (full-rate timebase, map, Bode,
 Campbell) are *static* entities overwritten in place, so they cost their size once. This
@@ -26,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -67,6 +73,12 @@ GREY, WHITE, ORANGE, MAGENTA = (110, 110, 120), (220, 220, 220), (255, 160, 40),
 WHIRL_COLORS = {"F": (240, 80, 80), "B": (90, 140, 255), "S": (80, 200, 120)}
 LEVELS = {"info": "INFO", "warn": "WARN", "warning": "WARN", "alarm": "ERROR", "error": "ERROR",
           "danger": "CRITICAL", "critical": "CRITICAL", "debug": "DEBUG"}
+
+# per-session state an open bus could otherwise grow: channels kept (the rig has 8), samples
+# in one channel's ring (40 s at 25.6 kHz), data times from the session's first (30 days)
+MAX_CHANNELS = 32
+MAX_RING = 1 << 20
+MAX_SPAN_S = 30 * 86400.0
 
 # canvases of the 2D plots (canvas units; see rig.viewer_axes)
 ORBIT_AX = dict(w=600.0, h=600.0)
@@ -211,7 +223,7 @@ class RigViewer:
         self.peaks: dict[int, tuple[float, np.ndarray]] = {}
         self.alert_seen: dict[tuple, float] = {}
         self.counts = dict(blocks=0, samples=0, messages=0, undecodable=0, foreign=0, diag=0,
-                           diag_bad=0, missing=0, restarts=0, dropped=0)
+                           diag_bad=0, missing=0, restarts=0, dropped=0, refused=0)
         self.lag = _LagStats()
         self._lag_window: list[float] = []
         self.lag_line_max_s = 0.0          # largest lag since the last status line (live)
@@ -241,9 +253,14 @@ class RigViewer:
 
     # ------------------------------------------------------------ time
     def _t(self, ns: int) -> float:
+        """Seconds since the session's first data time; ValueError for a time more than
+        ``MAX_SPAN_S`` from it (it would overflow the timeline's int64 ns)."""
         if self.origin_ns is None:
             self.origin_ns = int(ns)
-        return (int(ns) - self.origin_ns) / 1e9
+        t = (int(ns) - self.origin_ns) / 1e9
+        if not abs(t) <= MAX_SPAN_S:
+            raise ValueError(f"time {ns} ns is {t:.3g} s from the session's first")
+        return t
 
     def _ns(self, t_s: float) -> int:
         return (self.origin_ns or 0) + int(round(t_s * 1e9))
@@ -260,18 +277,17 @@ class RigViewer:
         if not meta:
             return
         first = self.meta is None
-        self.meta = meta
-        if self.origin_ns is None and meta.get("start_ns"):
-            self.origin_ns = int(meta["start_ns"])
+        m = vd.parse_meta(meta)          # any shape: the bus's answer or a log's record
+        self.meta = m
+        if self.origin_ns is None and m["start_ns"]:
+            self.origin_ns = m["start_ns"]
         old_range, old_cfg = self.rpm_max, self.cfg
-        prof = meta.get("profile", {}).get("rpm")
-        if prof:
-            self.rpm_max = max(1000.0, float(np.ceil(max(prof) * 1.05 / 500.0) * 500.0))
-        if isinstance(meta.get("config"), dict):
-            self.cfg = meta["config"]
+        if m["rpm_top"]:
+            self.rpm_max = max(1000.0, float(np.ceil(m["rpm_top"] * 1.05 / 500.0) * 500.0))
+        if m["config"] is not None:
+            self.cfg = m["config"]
         if first:
-            self._alert("info", f"rig '{meta.get('rig_id', self.rig_id)}': meta received "
-                                f"(software {meta.get('software', {}).get('version', '?')})")
+            self._alert("info", f"rig '{m['rig_id'] or self.rig_id}': meta received (software {m['software']})")
         if self.cfg != old_cfg or self.rpm_max != old_range:
             # the rig's own config and speed range (the meta came after the first data): model,
             # map and the plots' axes again
@@ -287,7 +303,17 @@ class RigViewer:
 
     # ------------------------------------------------------------ ingest
     def ingest(self, key: str, schema: str | None, payload: bytes, recv_ns: int) -> None:
-        """One message from the bus or a log."""
+        """One message from the bus or a log; one the viewer cannot use is counted
+        (``undecodable``, ``refused``, ``diag_bad``) and skipped."""
+        try:
+            self._ingest(key, schema, payload, recv_ns)
+        except (ValueError, TypeError, ArithmeticError, IndexError, KeyError, RecursionError) as e:
+            self.counts["refused"] += 1
+            if self.counts["refused"] in (1, 10, 100, 1000, 10000):
+                self._alert("warn", f"viewer: {self.counts['refused']} message(s) refused, the last on "
+                                    f"'{key[:vd.MAX_TEXT]}': {type(e).__name__}: {str(e)[:vd.MAX_TEXT]}")
+
+    def _ingest(self, key: str, schema: str | None, payload: bytes, recv_ns: int) -> None:
         self.counts["messages"] += 1
         parts = key.split("/")
         if len(parts) < 3 or parts[0] != "rig" or parts[1] != self.rig_id:
@@ -312,8 +338,8 @@ class RigViewer:
             self._block(msg, recv_ns)
         elif isinstance(msg, pb.Speed):
             t = self._t(msg.t_ns)
-            self.rpm = msg.rpm
-            self.speed_pending.append((t, msg.rpm))
+            self.rpm = msg.rpm if 0 <= msg.rpm <= vd.MAX_RPM else float("nan")
+            self.speed_pending.append((t, self.rpm))
         elif isinstance(msg, pb.Keyphasor):
             self._keyphasor(msg)
         elif isinstance(msg, pb.RigStatus):
@@ -323,13 +349,18 @@ class RigViewer:
         self._maybe_analyse()
 
     def _channel(self, m: pb.SampleBlock) -> _Channel:
+        if why := wire.block_problem(m):
+            raise ValueError(f"block: {why}")
+        if len(self.ch) >= MAX_CHANNELS:
+            raise ValueError(f"channel '{m.channel[:vd.MAX_TEXT]}': {MAX_CHANNELS} channels are shown already")
         c = m.calibration
         location, _, direction = m.channel.rpartition("_")
         scale, unit = vd.display_unit(m.unit or c.unit)
-        cap = int(max(self.opt.nperseg, self.opt.raw_window_s * m.sample_rate_hz) + 4 * m.sample_rate_hz)
+        cap = min(int(max(self.opt.nperseg, self.opt.raw_window_s * m.sample_rate_hz) + 4 * m.sample_rate_hz),
+                  MAX_RING)
         factor = max(1, int(round(m.sample_rate_hz / self.opt.envelope_hz)))
-        ch = _Channel(m.channel, c.location or location, c.direction or direction,
-                      c.angle_deg if c.location else (90.0 if direction == "h" else 0.0),
+        angle = c.angle_deg if c.location and math.isfinite(c.angle_deg) else (90.0 if direction == "h" else 0.0)
+        ch = _Channel(m.channel, c.location or location, c.direction or direction, angle,
                       m.quantity or c.quantity, scale, unit, m.sample_rate_hz,
                       _Ring(cap, m.sample_rate_hz), vd.Envelope(factor))
         self.ch[m.channel] = ch
@@ -345,6 +376,9 @@ class RigViewer:
 
     def _block(self, m: pb.SampleBlock, recv_ns: int) -> None:
         ch = self.ch.get(m.channel) or self._channel(m)
+        if m.sample_rate_hz != ch.fs or len(m.counts) > ch.ring.cap:
+            self.counts["undecodable"] += 1          # not the channel's rate, or more than its ring
+            return
         try:
             x = wire.block_values(m) * ch.scale
         except ValueError:
@@ -390,12 +424,14 @@ class RigViewer:
 
     def _status(self, m: pb.RigStatus) -> None:
         old = self.rig_status.get("state")
-        self.rig_status = {"node": m.node, "state": m.state, "lag_s": m.lag_s, "overruns": m.overruns,
+        text = vd.MAX_TEXT
+        t = self._t(self.meta["start_ns"] + m.sim_ns) if self.meta and self.meta["start_ns"] else self.t_latest
+        self.rig_status = {"node": m.node[:text], "state": m.state[:text], "lag_s": m.lag_s, "overruns": m.overruns,
                            "blocks": m.blocks, "rpm": m.rpm, "speed_factor": m.speed_factor,
-                           "message": m.message, "sim_s": m.sim_ns / 1e9}
-        if m.state != old:
-            self._alert("info", f"{m.node}: {m.state}" + (f" ({m.message})" if m.message else ""))
-        t = self._t(self.meta["start_ns"] + m.sim_ns) if self.meta and self.meta.get("start_ns") else self.t_latest
+                           "message": m.message[:text], "sim_s": m.sim_ns / 1e9}
+        st = self.rig_status
+        if st["state"] != old:
+            self._alert("info", f"{st['node']}: {st['state']}" + (f" ({st['message']})" if st["message"] else ""))
         self._at(t)
         self.rec.log("status/rig/lag_ms", rr.Scalars(m.lag_s * 1e3))
         self.rec.log("status/rig/overruns", rr.Scalars(float(m.overruns)))
@@ -408,8 +444,11 @@ class RigViewer:
             if self.counts["diag_bad"] in (1, 10, 100, 1000):
                 self._alert("warn", f"diag: {self.counts['diag_bad']} report(s) skipped: {e}")
             return
-        self.counts["diag"] += 1
+        if r["channel"] not in self.diag and len(self.diag) >= MAX_CHANNELS:
+            self.counts["diag_bad"] += 1
+            return
         t = self._t(r["t_ns"]) if r["t_ns"] else self._t(recv_ns) if self.origin_ns is None else self.t_latest
+        self.counts["diag"] += 1
         r["t_s"] = t
         self.diag[r["channel"]] = r
         if r["f_m_hz"] > 0:
@@ -530,7 +569,8 @@ class RigViewer:
                            f"{self.lag.percentile_ms(99):.0f}, max {self.lag.max_s * 1e3:.0f} ms)"
              if self.live else "from a log"),
             ("rate", f"{samples_s / 1e3:.1f} kS/s, {len(self.ch)} channels"),
-            ("dropped / missing / undecodable", f"{c['dropped']} / {c['missing']} / {c['undecodable']}"),
+            ("dropped / missing / undecodable / refused",
+             f"{c['dropped']} / {c['missing']} / {c['undecodable']} / {c['refused']}"),
             ("diag reports (skipped)", f"{c['diag']} ({c['diag_bad']})"),
             ("viewer memory", f"{rss:.0f} MB (start {self.rss_start_mb:.0f} MB)"),
         ]
@@ -575,7 +615,7 @@ class RigViewer:
             if np.isfinite(rpm) and np.isfinite(ch.vector.real):
                 a, ph = vd.amplitude_phase(ch.vector)
                 ch.bode.append((rpm, a, ph))
-        if o.map_channel in spectra and np.isfinite(rpm):
+        if o.map_channel in spectra and 0 <= rpm <= self.rpm_max:
             f, amp = spectra[o.map_channel]
             if self.map is None or self.map.n_freq != len(f):
                 self.map = vd.RpmMap(self.rpm_max, o.rpm_step, len(f))
@@ -793,7 +833,10 @@ class RigViewer:
         cache, else from a child process (niced, one BLAS thread) that writes them there."""
         if self.opt.campbell_file is not None:
             try:
-                self.campbell = json.loads(Path(self.opt.campbell_file).read_text())
+                doc = wire.json_value(Path(self.opt.campbell_file).read_bytes())
+                if not isinstance(doc, dict) or not isinstance(doc.get("campbell", {}), dict):
+                    raise ValueError("not the JSON of rig modal --json")
+                self.campbell = doc
             except (OSError, ValueError) as e:
                 self._alert("warn", f"--campbell {self.opt.campbell_file}: {e}")
         ods_speeds = np.arange(0.0, self.rpm_max + 1e-9, self.opt.ods_rpm_step)
@@ -823,7 +866,7 @@ class RigViewer:
     def _load_model_files(self) -> None:
         if self._ods is None and self._ods_path is not None and self._ods_path.exists():
             with contextlib.suppress(OSError, ValueError, KeyError):
-                with np.load(self._ods_path) as z:
+                with np.load(self._ods_path, allow_pickle=False) as z:
                     self._ods = (z["speeds_rpm"], z["Q"])
         if self.campbell is None and self._campbell_path is not None and self._campbell_path.exists():
             with contextlib.suppress(OSError, ValueError):
@@ -1285,7 +1328,7 @@ def view_log(paths: Iterable[Path], cfg: dict, sink: Sink, *, opt: ViewOptions, 
 
     paths = [Path(p) for p in paths]
     meta = read_meta(paths)
-    rid = rig_id or meta.get("rig_id") or cfg.get("rig", {}).get("id", wire.DEFAULT_RIG_ID)
+    rid = rig_id or vd.parse_meta(meta)["rig_id"] or cfg.get("rig", {}).get("id", wire.DEFAULT_RIG_ID)
     v = RigViewer(sink.rec, cfg, rig_id=rid, options=opt, live=False, snapshots=False)
     v.set_meta(meta)
     t0 = time.perf_counter()
@@ -1317,7 +1360,7 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
             raw = bus.query(session, meta_key, timeout_s=2.0)
             if raw:
                 with contextlib.suppress(ValueError):
-                    meta_box["meta"] = json.loads(raw)
+                    meta_box["meta"] = wire.json_value(raw)
                     return
             stop.wait(1.0)
 
@@ -1430,8 +1473,8 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
             s = view_log(from_paths, cfg, sink, opt=opt)
             print(f"view: {s['data_s']:.1f} s of data ({s['blocks']} blocks, {s['samples'] / 1e6:.1f} M samples) "
                   f"in {s['wall_s']:.1f} s ({s['data_s'] / max(s['wall_s'], 1e-9):.1f}x real time); "
-                  f"{s['missing']} blocks missing, {s['undecodable']} undecodable, {s['diag']} diag reports "
-                  f"({s['diag_bad']} skipped)", file=sys.stderr)
+                  f"{s['missing']} blocks missing, {s['undecodable']} undecodable, {s['refused']} refused, "
+                  f"{s['diag']} diag reports ({s['diag_bad']} skipped)", file=sys.stderr)
         else:
             from . import bus
 
@@ -1447,7 +1490,8 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
             print(f"view: {s['blocks']} blocks ({s['samples'] / 1e6:.1f} M samples, {s['data_s']:.1f} s of data) "
                   f"in {s['wall_s']:.1f} s; lag p50 {s['lag_p50_ms']:.0f} ms, p99 {s['lag_p99_ms']:.0f} ms, "
                   f"max {s['lag_max_ms']:.0f} ms; {s['dropped']} dropped, {s['missing']} missing, "
-                  f"{s['undecodable']} undecodable, {s['diag']} diag reports ({s['diag_bad']} skipped); "
+                  f"{s['undecodable']} undecodable, {s['refused']} refused, {s['diag']} diag reports "
+                  f"({s['diag_bad']} skipped); "
                   f"memory {s['rss_start_mb']:.0f} → {s['rss_mb']:.0f} MB; finished: {s['reason'] or 'stopped'}",
                   file=sys.stderr)
     finally:

@@ -361,62 +361,125 @@ def node_lines(model) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 # ---------------------------------------------------------------- diagnostic reports
 
+MAX_ITEMS = 64            # lines or alerts one report may carry into the viewer
+MAX_TEXT = 200            # characters of one text field kept
+MAX_RPM = 100_000.0       # a speed beyond this is not a rotor's: the plots' rpm axes stop here
+
+
+def _text(v, limit: int = MAX_TEXT) -> str:
+    """A text field, cut at ``limit``; a number as written, anything else by its type."""
+    if isinstance(v, str):
+        return v[:limit]
+    if v is None:
+        return ""
+    return str(v)[:limit] if isinstance(v, (int, float)) else f"<{type(v).__name__}>"
+
+
+def _number(v, what: str) -> float:
+    """A JSON or protobuf-JSON number (protobuf writes int64 and NaN as strings) as a float;
+    ValueError naming ``what`` for anything else (a list, a bool, a word)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+        raise ValueError(f"{what} is not a number ({_text(v, 40)})")
+    try:
+        return float(v)
+    except (ValueError, OverflowError):
+        raise ValueError(f"{what} is not a number ({_text(v, 40)})") from None
+
+
 def parse_diag(key: str, schema: str | None, payload: bytes, classes: dict | None = None) -> dict:
     """A diagnostic report (``rig/<id>/diag/<channel>``) as a plain dict with the fields
-    the viewer uses; ValueError when the bytes are not a report.
+    the viewer uses; ValueError (one line) when the bytes are not a report it can use.
 
     Protobuf when ``schema`` names a class in ``classes`` (``wire.BY_SCHEMA``), JSON when
     the sample carries no protobuf schema. Read by field name, all optional:
     ``channel``, ``t_end_ns`` | ``t_ns`` | ``t0_ns``, ``rpm``, ``f_r_hz``, ``f_m_hz``,
     ``lines`` [{``label``, ``freq_hz``, ``amplitude``}], ``alerts`` [{``severity``,
-    ``code``, ``message``}].
+    ``code``, ``message``}]. The bus is untrusted: a field of the wrong type is refused,
+    a time must fit int64 ns, a speed or frequency that no rotor has is read as unknown,
+    at most ``MAX_ITEMS`` lines and alerts and ``MAX_TEXT`` characters of text are kept.
     """
+    from .wire import json_value
+
+    where = f"diag report on '{key[:MAX_TEXT]}'"
     if schema is None:
         try:
-            d = json.loads(payload)
-        except (ValueError, UnicodeDecodeError) as e:
-            raise ValueError(f"diag report on '{key}': not JSON ({e})") from None
+            d = json_value(payload)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
     else:
         cls = (classes or {}).get(schema)
         if cls is None:
-            raise ValueError(f"diag report on '{key}': unknown schema '{schema}'")
+            raise ValueError(f"{where}: unknown schema '{schema[:MAX_TEXT]}'")
         from google.protobuf.json_format import MessageToDict
         from google.protobuf.message import DecodeError
 
         try:
             d = MessageToDict(cls.FromString(payload), preserving_proto_field_name=True)
         except (DecodeError, RuntimeWarning, ValueError) as e:
-            raise ValueError(f"diag report on '{key}': not a {schema} ({e})") from None
+            raise ValueError(f"{where}: not a {schema} ({e})") from None
     if not isinstance(d, dict):
-        raise ValueError(f"diag report on '{key}': not an object")
+        raise ValueError(f"{where}: not an object")
 
-    def num(name: str, default=float("nan")) -> float:
-        v = d.get(name, default)
+    def num(obj: dict, name: str, default=float("nan")) -> float:
         try:
-            return float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"diag report on '{key}': {name} is not a number ({v!r})") from None
+            return _number(obj.get(name, default), name)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
 
-    t_ns = next((int(float(d[k])) for k in ("t_end_ns", "t_ns", "t0_ns") if k in d), None)
-    rpm = num("rpm")
-    f_r = num("f_r_hz")
+    def positive(v: float, top: float) -> float:
+        """A speed or frequency: NaN unless finite and in (0, top]."""
+        return v if 0 < v <= top else float("nan")
+
+    t_ns = None
+    for k in ("t_end_ns", "t_ns", "t0_ns"):
+        if k in d:
+            t = num(d, k)
+            if not abs(t) < 2.0 ** 63:
+                raise ValueError(f"{where}: {k} is not a time in ns ({t:g})")
+            t_ns = int(t)
+            break
+    rpm = positive(num(d, "rpm"), MAX_RPM)
+    f_r = positive(num(d, "f_r_hz"), MAX_RPM / 60.0)
     if not np.isfinite(f_r) and np.isfinite(rpm):
         f_r = rpm / 60.0
+    f_m = num(d, "f_m_hz", 0.0)
     lines = []
-    for ln in d.get("lines", []) or []:
+    raw_lines = d.get("lines", [])
+    for ln in (raw_lines if isinstance(raw_lines, list) else [])[:MAX_ITEMS]:
         if isinstance(ln, dict) and "freq_hz" in ln:
-            lines.append({"label": str(ln.get("label", "")), "freq_hz": float(ln["freq_hz"]),
-                          "amplitude": float(ln.get("amplitude", float("nan")))})
+            lines.append({"label": _text(ln.get("label", "")), "freq_hz": num(ln, "freq_hz"),
+                          "amplitude": num(ln, "amplitude")})
     alerts = []
-    for a in d.get("alerts", []) or []:
+    raw_alerts = d.get("alerts", [])
+    for a in (raw_alerts if isinstance(raw_alerts, list) else [])[:MAX_ITEMS]:
         if isinstance(a, dict):
-            alerts.append({"severity": str(a.get("severity", a.get("level", "info"))).lower(),
-                           "code": str(a.get("code", "")),
-                           "message": str(a.get("message", a.get("text", "")))})
+            alerts.append({"severity": _text(a.get("severity", a.get("level", "info"))).lower(),
+                           "code": _text(a.get("code", "")),
+                           "message": _text(a.get("message", a.get("text", "")))})
         elif isinstance(a, str):
-            alerts.append({"severity": "info", "code": "", "message": a})
-    return {"channel": str(d.get("channel") or key.rsplit("/", 1)[-1]), "t_ns": t_ns, "rpm": rpm,
-            "f_r_hz": f_r, "f_m_hz": num("f_m_hz", 0.0), "lines": lines, "alerts": alerts}
+            alerts.append({"severity": "info", "code": "", "message": _text(a)})
+    return {"channel": _text(d.get("channel")) or key.rsplit("/", 1)[-1][:MAX_TEXT], "t_ns": t_ns, "rpm": rpm,
+            "f_r_hz": f_r, "f_m_hz": f_m if 0 < f_m < 1e7 else 0.0, "lines": lines, "alerts": alerts}
+
+
+def parse_meta(meta) -> dict:
+    """What the viewer takes from a rig's ``meta`` (the bus's answer or a log's record), of
+    any shape: ``rig_id`` and ``software`` version (text), ``start_ns`` (int64 ns or None),
+    ``rpm_top`` (the profile's highest speed when every speed is a number in 0..MAX_RPM,
+    else None), ``config`` (a dict or None)."""
+    meta = meta if isinstance(meta, dict) else {}
+    start = meta.get("start_ns")
+    start = int(start) if isinstance(start, (int, float)) and not isinstance(start, bool) \
+        and abs(start) < 2.0 ** 63 else None
+    prof = meta.get("profile")
+    rpm = prof.get("rpm") if isinstance(prof, dict) else None
+    ok = isinstance(rpm, list) and rpm and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               and 0 <= v <= MAX_RPM for v in rpm)
+    soft = meta.get("software")
+    return {"rig_id": _text(meta.get("rig_id")), "start_ns": start or None,
+            "rpm_top": float(max(rpm)) if ok else None,
+            "software": _text(soft.get("version", "?")) if isinstance(soft, dict) else "?",
+            "config": meta.get("config") if isinstance(meta.get("config"), dict) else None}
 
 
 def critical_from_campbell(speeds_rpm: Sequence[float], frequencies_hz: Sequence[Sequence[float]],

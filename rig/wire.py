@@ -198,6 +198,27 @@ def stamp(msg: Message) -> tuple[int, int]:
     return get(msg)
 
 
+MAX_JSON_BYTES = 1 << 20     # a meta answer or a report in JSON: a rig's meta is ~20 kB
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+def json_value(raw: bytes | str) -> object:
+    """JSON text from a file or the bus, parsed; ValueError (one line) for anything that is
+    not strict JSON within ``MAX_JSON_BYTES``: NaN and Infinity are refused, and so is
+    nesting too deep for the parser (a RecursionError otherwise)."""
+    if len(raw) > MAX_JSON_BYTES:
+        raise ValueError(f"{len(raw)} bytes of JSON (more than {MAX_JSON_BYTES})")
+    try:
+        return json.loads(raw, parse_constant=_no_constant)
+    except RecursionError:
+        raise ValueError("JSON nested too deep") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"not JSON ({' '.join(str(e).split())})") from None
+
+
 def meta_record(meta: dict) -> tuple[str, dict[str, str]]:
     """The MCAP metadata record of a rig's ``meta`` answer: named like the queryable
     (``rig/<id>/meta``), one JSON text per top-level key (MCAP metadata is str → str)."""
