@@ -74,7 +74,7 @@ def synthetic(path: Path, minutes: float, seed: int = 0) -> None:
 def spectrogram_pass(path: Path, nperseg: int) -> float:
     """A plain scipy.signal.spectrogram of every channel (load included, as for diagnose)."""
     t0 = time.perf_counter()
-    with np.load(path) as z:
+    with np.load(path, allow_pickle=False) as z:
         fs = float(z["fs"])
         for name in z.files:
             if name in ("fs", "rpm", "t", "keyphasor"):
@@ -98,7 +98,7 @@ def main() -> None:
         synthetic(rec, args.minutes)
         print(f"synthetic recording {rec} ({args.minutes:g} min, 8 channels, 25.6 kHz) "
               f"written in {time.perf_counter() - t0:.1f} s")
-    with np.load(rec) as z:
+    with np.load(rec, allow_pickle=False) as z:
         fs = float(z["fs"])
         n = max(len(z[k]) for k in z.files if z[k].ndim == 1)
         nch = sum(1 for k in z.files if z[k].ndim == 1 and k not in ("rpm", "t", "keyphasor"))

@@ -19,6 +19,11 @@ the rig's (``node = "rig"``), not the replay's, so it does not end the recording
 replay node's own status is not written to the file: a recording of a replay holds the
 log's messages and nothing else (and replaying it again cannot stop a recorder early).
 
+The bus is untrusted: a rig's ``meta`` is asked on a thread of its own (``MetaFetcher``),
+so rig ids that nobody answers for cannot stall the recording, and at most ``MAX_RIGS``
+rigs are asked and ``MAX_TOPICS`` topics recorded (a flood of new keys is counted as
+skipped, not kept).
+
 The recorder answers queries on ``rig/<id>/recorder/received`` (``RECEIVED_KEY``) with how
 many messages it has received per topic, once everything that arrived before the query is
 taken from its inbox: a replay cut off from it asks, and sends again exactly what the
@@ -34,6 +39,7 @@ import gc
 import json
 import math
 import queue
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -45,6 +51,8 @@ from .snapshot import SnapshotRecorder, alarm_reason
 from .writer import LogWriter
 
 RECEIVED_KEY = "rig/{rid}/recorder/received"
+MAX_RIGS = 64            # rigs whose meta is asked for
+MAX_TOPICS = 10_000      # topics recorded (a rig has ~12)
 
 
 def samples_between(prev: tuple[int, int, float], t0_ns: int) -> int:
@@ -186,6 +194,48 @@ class ReplayOrder:
         return out
 
 
+class MetaFetcher:
+    """Each rig's ``meta``, asked once per rig on a thread of its own (a query waits up to
+    2 s for an answer that may never come); the records come back through ``ready()``."""
+
+    def __init__(self, session, log, max_rigs: int = MAX_RIGS):
+        self._session, self._log, self.max_rigs = session, log, max_rigs
+        self._todo: queue.Queue = queue.Queue()
+        self._done: queue.Queue = queue.Queue()
+        self.asked: set[str] = set()
+        self._thread = threading.Thread(target=self._run, name="meta", daemon=True)
+        self._thread.start()
+
+    def ask(self, rig: str) -> None:
+        if rig in self.asked:
+            return
+        if len(self.asked) >= self.max_rigs:
+            if len(self.asked) == self.max_rigs:
+                self._log(f"record: more than {self.max_rigs} rig ids on the bus; no meta asked for the others")
+                self.asked.add("")                     # said once
+            return
+        self.asked.add(rig)
+        self._todo.put(rig)
+
+    def ready(self) -> list[tuple[str, dict[str, str]]]:
+        out = []
+        while not self._done.empty():
+            out.append(self._done.get_nowait())
+        return out
+
+    def close(self, timeout_s: float = 2.5) -> list[tuple[str, dict[str, str]]]:
+        """Let a query under way finish (up to ``timeout_s``); what came back meanwhile."""
+        self._todo.put(None)
+        self._thread.join(timeout_s)
+        return self.ready()
+
+    def _run(self) -> None:
+        while (rig := self._todo.get()) is not None:
+            rec = _fetch_meta(self._session, rig, self._log)
+            if rec is not None:
+                self._done.put(rec)
+
+
 @dataclass
 class RecordSummary:
     files: list[Path]
@@ -231,7 +281,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     tracker = SequenceTracker()
     publishers: dict[str, bool] = {}      # liveliness key → alive
     finished: set[tuple[str, str]] = set()  # (rig id, node) whose own status said "finished"
-    meta_done: set[str] = set()
+    metas = MetaFetcher(session, log)
     triggers = triggers if triggers is not None else queue.Queue()
     rid = rig_id_of(key_expr)
     rig_keys = f"rig/{'*' if rid == 'any' else rid}"
@@ -292,6 +342,9 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                     routes[(key, schema)] = route
             if route is _CONTROL:
                 continue                              # commands to nodes, not data
+            if key not in received and len(received) >= MAX_TOPICS:
+                summary.skipped += 1                  # a flood of new topics: not kept
+                continue
             received[key] = received.get(key, 0) + 1
             if route is None:
                 summary.skipped += 1
@@ -307,13 +360,7 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 if msg.state == "finished":
                     finished.add((route.rig, "replay"))
                 continue
-            if route.rig not in meta_done:
-                meta_done.add(route.rig)
-                record_ = _fetch_meta(session, route.rig, log)
-                if record_ is not None:
-                    for w in (writer, snap):
-                        if w is not None:
-                            w.add_metadata(*record_)
+            metas.ask(route.rig)
             publish_ns, seq = route.stamp(msg)
             block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if route.samples else None
             gap = tracker.observe(key, seq, block)
@@ -336,9 +383,16 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 finished.add((route.rig, msg.node or "rig"))
         return True
 
+    def add_metadata(records) -> None:
+        for record_ in records:
+            for w in (writer, snap):
+                if w is not None:
+                    w.add_metadata(*record_)
+
     restore_switch = bus.quick_gil_handoff()   # zenoh's thread stamps arrivals while this one writes
     try:
         while True:
+            add_metadata(metas.ready())
             while snap is not None and not triggers.empty():
                 snap.trigger(*triggers.get_nowait())
             batch = inbox.get_batch(0.1)
@@ -380,6 +434,10 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 break
     finally:
         restore_switch()
+        try:
+            add_metadata(metas.close())
+        except OSError:
+            pass                       # the file is beyond writing: the reason is said below
         if writer is not None:
             try:
                 writer.close()

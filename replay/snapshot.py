@@ -4,7 +4,9 @@ The recorder keeps the last ``before_s`` seconds of messages in memory; when a t
 fires (a diagnostic alarm, or a user's put on ``rig/<id>/control/snapshot``) it writes
 the ``before_s`` seconds before the trigger and the ``after_s`` seconds after it to a
 file of its own: ``run_snapshot_001.mcap``, ``run_snapshot_002.mcap``, ... next to
-``--out run.mcap``. A trigger while a snapshot is still being written extends it (one
+``--out run.mcap``, numbered on from the files already there (an earlier session's
+snapshots are never overwritten). The memory holds at most ``max_bytes`` of messages
+(the oldest go first), whatever rate the bus brings. A trigger while a snapshot is still being written extends it (one
 event, one file). Each file stands alone: schemas, the rig's meta records, and a
 ``rig/snapshot`` metadata record (trigger time, reason, window).
 
@@ -27,6 +29,7 @@ from rig import wire_pb2 as pb
 from .writer import LogWriter
 
 SNAPSHOT_META = "rig/snapshot"
+MAX_BYTES = 512 << 20        # messages held for the window before a trigger (~12 min of the rig)
 
 
 def snapshot_name(out: Path, index: int) -> Path:
@@ -62,7 +65,8 @@ class SnapshotRecorder:
 
     def __init__(self, out: str | Path, *, before_s: float, after_s: float,
                  metadata: dict[str, dict[str, str]] | None = None,
-                 writer: Callable[..., LogWriter] = LogWriter, log: Callable[[str], None] = print):
+                 writer: Callable[..., LogWriter] = LogWriter, log: Callable[[str], None] = print,
+                 max_bytes: int = MAX_BYTES):
         if not before_s >= 0 or not after_s >= 0 or before_s + after_s <= 0:
             raise ValueError(f"snapshot: before and after must be >= 0 s and not both 0 "
                              f"(got {before_s}, {after_s})")
@@ -74,8 +78,10 @@ class SnapshotRecorder:
         self.metadata = dict(metadata or {})
         self._writer, self._log = writer, log
         self._buf: deque[tuple] = deque()        # (log_ns, topic, schema, data, publish_ns, sequence)
+        self._bytes, self.max_bytes, self.trimmed = 0, max_bytes, 0
         self._open: _Open | None = None
         self.files: list[Path] = []
+        self._next = 1                           # the number the next snapshot file tries first
 
     # ------------------------------------------------------------------ inputs
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -91,9 +97,12 @@ class SnapshotRecorder:
         if self._open is not None:
             self._write(rec)
         self._buf.append(rec)
+        self._bytes += len(data)
         horizon = log_ns - self.before_ns - self.slack_ns
-        while self._buf and self._buf[0][0] < horizon:
-            self._buf.popleft()
+        while self._buf and (self._buf[0][0] < horizon or self._bytes > self.max_bytes):
+            if self._buf[0][0] >= horizon:
+                self.trimmed += 1                # inside the window, but over the memory bound
+            self._bytes -= len(self._buf.popleft()[3])
 
     def trigger(self, t_ns: int, reason: str = "trigger") -> Path:
         """Capture [t − before, t + after]; returns the file it goes to."""
@@ -105,8 +114,11 @@ class SnapshotRecorder:
             self._log(f"record: snapshot {o.path.name} extended to {(o.end_ns - o.trigger_ns) / 1e9:.1f} s "
                       f"after its trigger ({reason})")
             return o.path
-        path = snapshot_name(self.out, len(self.files) + 1)
-        w = self._writer(path, metadata=self.metadata)
+        while snapshot_name(self.out, self._next).exists():
+            self._next += 1                      # an earlier session's
+        w = self._writer(snapshot_name(self.out, self._next), metadata=self.metadata, overwrite=False)
+        path = w.files[0]                        # another process may have taken the name meanwhile
+        self._next += 1
         o = self._open = _Open(path, w, t_ns, t_ns + self.after_ns, [reason])
         self.files.append(path)
         for rec in self._buf:

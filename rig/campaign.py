@@ -31,7 +31,8 @@ The spec (TOML; paths relative to the spec's directory)::
 
     [[detector]]
     name = "fm"             # the label in the results (default: use)
-    use = "fm_sideband"     # built-in, "module:function" or "file.py:function" (rig.detectors)
+    use = "fm_sideband"     # built-in, "module:function" or "file.py:function" (rig.detectors):
+                            # Python code the spec names, run from the spec's folder tree only
     [detector.options]      # keyword arguments of the detector
     channels = ["frame3_v", "frame3_h"]
 
@@ -72,7 +73,7 @@ import numpy as np
 
 from . import scoring
 from .config import read_toml
-from .detectors import RunData, resolve, run_detector
+from .detectors import RunData, code_file, resolve, run_detector
 from .scenario import parse_scenario, source_for
 
 SPEC_VERSION = 1
@@ -120,18 +121,23 @@ class CampaignSpec:
 
 # ---------------------------------------------------------------- the spec
 
-def load_spec(path: str | Path) -> CampaignSpec:
+def load_spec(path: str | Path, *, allow_code_outside: bool = False,
+              log: Callable[[str], None] | None = None) -> CampaignSpec:
     """Read and check a campaign spec; ValueError('input: ...') with one line."""
     p = Path(path)
     doc = read_toml(p, "campaign spec", lambda msg: ValueError(f"input: {msg}"))
     text = p.read_text()
     try:
-        return parse_spec(doc, base=p.resolve().parent, text=text)
+        return parse_spec(doc, base=p.resolve().parent, text=text, allow_code_outside=allow_code_outside, log=log)
     except ValueError as e:
         raise ValueError(f"input: campaign '{p}': {e}") from None
 
 
-def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpec:
+def parse_spec(doc: dict, *, base: Path, text: str | None = None, allow_code_outside: bool = False,
+               log: Callable[[str], None] | None = None) -> CampaignSpec:
+    """The spec from its TOML document. A detector that is Python code runs (here, to check
+    it, and in every run) only from the spec's folder tree unless ``allow_code_outside``;
+    ``log`` hears which file each one runs, before it runs."""
     for k in doc:
         if k not in ("campaign", "class", "detector"):
             raise ValueError(f"unknown table [{k}] (expected campaign, class, detector)")
@@ -154,12 +160,13 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
     raw = doc.get("class", [])
     if not isinstance(raw, list) or not raw:
         raise ValueError("needs at least one [[class]]")
-    names = set()
+    names: dict[str, str] = {}           # file name of its runs → class name
     for i, c in enumerate(raw):
         cs = _class(c, i, base, base_doc, dur, settle)
-        if cs.name in names:
-            raise ValueError(f"class[{i}].name {cs.name!r} is a duplicate")
-        names.add(cs.name)
+        if _safe(cs.name) in names:
+            raise ValueError(f"class[{i}].name {cs.name!r} is a duplicate of {names[_safe(cs.name)]!r} "
+                             f"(as the file name of its runs, {_safe(cs.name)!r})")
+        names[_safe(cs.name)] = cs.name
         classes.append(cs)
     if not any(not c.positive for c in classes):
         raise ValueError("needs a class without faults (the healthy runs to score against)")
@@ -171,6 +178,12 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
             if k not in ("name", "use", "options"):
                 raise ValueError(f"unknown key detector[{i}].{k} (expected name, use, options)")
         ds = DetectorSpec(name=str(d.get("name", d["use"])), use=str(d["use"]), options=dict(d.get("options", {})))
+        code, inside = code_file(ds.use, base=base)
+        if not (inside or allow_code_outside):
+            raise ValueError(f"detector[{i}] {ds.use!r} runs Python code outside the spec's folder ({code}): "
+                             f"move it beside the spec, or give --allow-code-outside-spec")
+        if code is not None and log is not None:
+            log(f"campaign: detector {ds.name!r} runs Python code from {code}")
         mod, sep, _ = ds.use.rpartition(":")
         if sep and mod.endswith(".py"):
             path = Path(mod) if Path(mod).is_absolute() else base / mod
@@ -317,7 +330,7 @@ def tasks(spec: CampaignSpec, cfg: dict) -> list[Task]:
                 ss = np.random.SeedSequence([spec.seed, ci, j])
                 seed = int(ss.generate_state(1)[0] % (2 ** 31))
                 doc = _draw(cs, np.random.default_rng(ss.spawn(1)[0]), point, seed)
-                out.append(Task(run_id=f"{cs.name}-{j:04d}", cls=cs.name, index=j, positive=cs.positive,
+                out.append(Task(run_id=f"{_safe(cs.name)}-{j:04d}", cls=cs.name, index=j, positive=cs.positive,
                                 doc=doc, cfg=cfg, window_s=spec.window_s, base=str(spec.base),
                                 detectors=[{"name": d.name, "use": d.use, "options": d.options,
                                             "source": d.source} for d in spec.detectors]))
@@ -684,7 +697,8 @@ def plot_roc(out: Path, doc: dict) -> list[Path]:
 
 
 def _safe(name: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+    """A name as a file name inside --out: letters, digits, - and _ only, at most 100."""
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)[:100]
 
 
 def format_table(doc: dict) -> str:
@@ -701,7 +715,7 @@ def format_table(doc: dict) -> str:
 
 
 def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: str = "local",
-            scheduler: str | None = None) -> int:
+            scheduler: str | None = None, allow_code_outside: bool = False) -> int:
     """`rig campaign`: bad input raises ValueError('input: ...') (one line, exit 2)."""
     if backend not in ("local", "dask"):
         raise ValueError(f"input: --backend must be local or dask (got {backend!r})")
@@ -711,7 +725,7 @@ def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: s
         raise ValueError("input: --scheduler needs --backend dask")
     import signal
 
-    spec = load_spec(spec_path)
+    spec = load_spec(spec_path, allow_code_outside=allow_code_outside, log=lambda m: print(m, file=sys.stderr))
 
     def on_term(signum, frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)

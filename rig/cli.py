@@ -202,6 +202,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="local process pool (default) or Dask distributed (extra [dask])")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="with --backend dask: scheduler address (default: a LocalCluster of N workers)")
+    p.add_argument("--allow-code-outside-spec", action="store_true",
+                   help="run detector code (file.py:function, module:function) from outside the spec's "
+                        "folder tree too")
     p.set_defaults(handler=_campaign)
     return parser
 
@@ -439,7 +442,8 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 def _campaign(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     _readable(args.spec, "SPEC")
     return importlib.import_module("rig.campaign").command(
-        cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler)
+        cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler,
+        allow_code_outside=args.allow_code_outside_spec)
 
 
 # Live monitors (diagnose --live, view) run niced: on 2 cores shared with the rig, the

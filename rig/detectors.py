@@ -24,6 +24,11 @@ fault to), ``channel``, ``detected`` (its own yes/no). It may yield one per anal
 campaign spec's ``[[detector]]`` table. A detector is named ``"module:function"``,
 ``"path/to/file.py:function"`` or one of :data:`BUILTIN`.
 
+A detector that is not built in is Python code that the spec names, and it runs with the
+user's rights: ``code_file`` says which file a name runs, and ``rig campaign`` runs only
+files inside the spec's own folder tree (and this package's modules) unless told
+``--allow-code-outside-spec``.
+
 Built-in detectors (per window of ``window_s``, score = largest over ``channels``):
 
 - ``fm_sideband`` — the rig's f_M ± k·f_r detector (rig.detect.analyse_window): the
@@ -331,16 +336,45 @@ class _SourceLoader(importlib.abc.SourceLoader):
         return self.source.encode()
 
 
+def _split(spec: str) -> tuple[str, str]:
+    mod_name, sep, func = spec.rpartition(":")
+    if not sep or not mod_name or not func:
+        raise ValueError(f"detector {spec!r}: expected a built-in ({', '.join(BUILTIN)}), "
+                         f"'module:function' or 'file.py:function'")
+    return mod_name, func
+
+
+def code_file(spec: str, *, base: Path | None = None) -> tuple[Path | None, bool]:
+    """(the Python file the detector ``spec`` runs, whether it is inside ``base``'s folder
+    tree or this package): (None, True) for a built-in. Nothing is imported or run to
+    find out; for ``module:function`` the file is the top-level package's."""
+    if spec in BUILTIN:
+        return None, True
+    mod_name, _ = _split(spec)
+    if mod_name.endswith(".py"):
+        path = Path(mod_name)
+        if base is not None and not path.is_absolute():
+            path = base / path
+        path = path.resolve()
+        return path, base is not None and path.is_relative_to(Path(base).resolve())
+    top = mod_name.split(".")[0]
+    try:
+        found = importlib.util.find_spec(top)
+    except (ImportError, ValueError):
+        found = None
+    if found is None:
+        raise ValueError(f"detector {spec!r}: no module named {top!r}")
+    origin = Path(found.origin).resolve() if found.origin and found.has_location else None
+    return origin, top == __name__.split(".")[0]
+
+
 def resolve(spec: str, *, base: Path | None = None, source: str | None = None) -> Callable:
     """The detector function named by ``spec``: a built-in name, ``module:function`` or
     ``path/file.py:function`` (relative to ``base``). ``source``: the file's text, given
     instead of reading it (a remote worker of a campaign receives it so)."""
     if spec in BUILTIN:
         return BUILTIN[spec]
-    mod_name, sep, func = spec.rpartition(":")
-    if not sep or not mod_name or not func:
-        raise ValueError(f"detector {spec!r}: expected a built-in ({', '.join(BUILTIN)}), "
-                         f"'module:function' or 'file.py:function'")
+    mod_name, func = _split(spec)
     if mod_name.endswith(".py"):
         path = Path(mod_name)
         if base is not None and not path.is_absolute():

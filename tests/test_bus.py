@@ -4,6 +4,7 @@ liveliness. Each test uses its own port so a running rig on 7447 does not interf
 import socket
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,7 +177,7 @@ def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
     """examples/zenoh: a router and clients that only talk through it (ports made local)."""
     ep = _free_endpoint()
     port = ep.rsplit(":", 1)[1]
-    ex = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "zenoh"
+    ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh"
     router_cfg = tmp_path / "router.json5"
     router_cfg.write_text((ex / "router.json5").read_text().replace("0.0.0.0:7447", f"127.0.0.1:{port}"))
     client_cfg = tmp_path / "client.json5"

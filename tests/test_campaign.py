@@ -3,6 +3,7 @@ detectors, outputs, resuming after an interruption, a changed spec refused, the 
 backend on a LocalCluster."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -54,7 +55,8 @@ use = "DETECTOR:crest_factor"
 @pytest.fixture
 def spec_file(tmp_path):
     f = tmp_path / "spec.toml"
-    f.write_text(SPEC.replace("DETECTOR", str(ROOT / "examples" / "detectors" / "crest_factor.py")))
+    shutil.copy(ROOT / "examples" / "campaigns" / "detectors" / "crest_factor.py", tmp_path)   # beside the spec
+    f.write_text(SPEC.replace("DETECTOR", "crest_factor.py"))
     return f
 
 

@@ -25,7 +25,7 @@ def test_simulate_npz_has_design_keys(tmp_path):
     out = tmp_path / "r.npz"
     assert main(["simulate", "--rpm", "3000", "--duration", "0.2", "--out", str(out),
                  "--set", "sim.settle=0.1"]) == 0
-    d = np.load(out)
+    d = np.load(out, allow_pickle=False)
     n = len(d["t"])
     assert n == int(0.2 * 25600)
     for st in ("disk1", "disk2", "support3", "frame3"):
@@ -41,7 +41,7 @@ def test_simulate_ramp_rpm_follows_profile(tmp_path):
     out = tmp_path / "r.npz"
     assert main(["simulate", "--ramp", "1000:2000", "--duration", "0.2", "--out", str(out),
                  "--set", "sim.settle=0.05"]) == 0
-    d = np.load(out)
+    d = np.load(out, allow_pickle=False)
     assert abs(d["rpm"][-1] - 2000) < 1 and abs(d["rpm"][0] - 1000) < 5
     assert np.all(np.diff(d["rpm"]) > 0)
 

@@ -1,5 +1,7 @@
 """Built-in detectors (rig.detectors) on runs measured through the sensors and the DAQ."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -67,8 +69,8 @@ def test_resolve_names_and_checks():
     from rig.detectors import BUILTIN, Detection, resolve, run_detector
 
     assert resolve("fm_sideband") is BUILTIN["fm_sideband"]
-    fn = resolve("crest_factor.py:crest_factor", base=__import__("pathlib").Path(__file__).parents[1]
-                 / "examples" / "detectors")
+    fn = resolve("crest_factor.py:crest_factor", base=Path(__file__).parents[1]
+                 / "examples" / "campaigns" / "detectors")
     assert callable(fn)
     with pytest.raises(ValueError, match="no function"):
         resolve("rig.detectors:nothing_here")

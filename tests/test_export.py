@@ -57,7 +57,7 @@ def test_npz_has_the_diagnose_layout(tmp_path):
     src = _write(tmp_path / "a.mcap", 20, late_h=3)
     grid, damaged = export(src, tmp_path / "a.npz", fmt="npz")
     assert damaged == []
-    d = np.load(tmp_path / "a.npz")
+    d = np.load(tmp_path / "a.npz", allow_pickle=False)
     assert set(d.files) == {"fs", "rpm", "keyphasor", "start_ns", "units", "frame3_v", "frame3_h"}
     assert d["fs"].ndim == 0 and float(d["fs"]) == FS
     one_d = {k for k in d.files if d[k].ndim == 1} - {"rpm", "keyphasor"}

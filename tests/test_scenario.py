@@ -115,5 +115,5 @@ def test_simulate_scenario_to_npz(tmp_path):
     out = tmp_path / "m.npz"
     assert main(["simulate", "--scenario", str(f), "--duration", "0.3", "--set", "sim.settle=0.1",
                  "--out", str(out)]) == 0
-    z = np.load(out)
+    z = np.load(out, allow_pickle=False)
     assert len(z["t"]) == int(0.3 * 25600) and "disk1_y" in z and "scenario" in z

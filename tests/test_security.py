@@ -386,9 +386,9 @@ def test_every_example_config_parses_and_keeps_multicast_scouting_off(name):
 
 
 # ---------------------------------------------------------------------------------------
-# nothing read from a file or the bus is executed
+# nothing read from a file or the bus is executed, and code is loaded in one place only
 
-SOURCE_DIRS = ("rig", "sim", "sensors", "replay")
+SOURCE_DIRS = ("rig", "sim", "sensors", "replay", "bench", "examples", "tests")
 FORBIDDEN_TEXT = [   # searched in code only (comments and string literals removed)
     (r"\b(c|_)?[Pp]ickle\b", "pickle"),
     (r"\bcloudpickle\b|\bdill\b|\bjoblib\b", "pickle-based serializers"),
@@ -400,7 +400,45 @@ FORBIDDEN_TEXT = [   # searched in code only (comments and string literals remov
     (r"\bshelve\b", "shelve"),
 ]
 FORBIDDEN_MODULES = {"pickle", "_pickle", "cPickle", "cloudpickle", "dill", "joblib",
-                     "marshal", "shelve"}
+                     "marshal", "shelve", "runpy", "imp", "zipimport", "code", "codeop", "ctypes", "cffi"}
+# every way of loading code: calls and references by name (bare names for the builtins, so
+# that re.compile or a method called exec is not taken for them)
+LOADERS = {"exec_module", "import_module", "run_path", "run_module", "spec_from_file_location",
+           "spec_from_loader", "module_from_spec", "load_module", "load_source", "reload",
+           "SourceLoader", "SourceFileLoader", "SourcelessFileLoader", "ExtensionFileLoader",
+           "LoadLibrary", "CDLL", "PyDLL", "dlopen"}
+BUILTIN_LOADERS = {"eval", "exec", "compile", "__import__", "execfile"}
+# the one sanctioned place: a campaign spec's detector, which the spec names as code
+# (rig.detectors.resolve; rig campaign runs it from the spec's folder tree only, and says so)
+SANCTIONED = {("rig/detectors.py", n) for n in ("import_module", "spec_from_loader", "module_from_spec",
+                                                "exec_module", "SourceLoader")}
+
+
+def _code_loading(rel: str, src: str) -> list[str]:
+    """Where ``src`` loads code, besides the sanctioned place: a loader named, a builtin
+    that runs text, ``import_module`` of a name that is not a literal, ``np.load`` without
+    ``allow_pickle=False``."""
+    tree = ast.parse(src)
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)]
+    # import_module("rig.commands"): this package's module by its literal name, not a file's
+    literal = {id(c.func) for c in calls if c.args and isinstance(c.args[0], ast.Constant)
+               and isinstance(c.args[0].value, str)}
+    hits = []
+    for node in ast.walk(tree):
+        name = node.attr if isinstance(node, ast.Attribute) else node.id if isinstance(node, ast.Name) else None
+        if name in LOADERS and (rel, name) not in SANCTIONED \
+                and not (name == "import_module" and id(node) in literal):
+            hits.append(f"{rel}:{node.lineno}: {name}")
+        if isinstance(node, ast.Name) and node.id in BUILTIN_LOADERS:
+            hits.append(f"{rel}:{node.lineno}: {node.id}")
+    for c in calls:
+        f = c.func
+        if isinstance(f, ast.Attribute) and f.attr == "load" and isinstance(f.value, ast.Name) \
+                and f.value.id in ("np", "numpy"):
+            if not any(kw.arg == "allow_pickle" and isinstance(kw.value, ast.Constant) and kw.value.value is False
+                       for kw in c.keywords):
+                hits.append(f"{rel}:{c.lineno}: np.load without allow_pickle=False")
+    return hits
 
 
 def _code_only(src: str) -> str:
@@ -418,7 +456,7 @@ def _code_only(src: str) -> str:
 def _project_sources() -> list[Path]:
     me = Path(__file__).resolve()
     files = [p for d in SOURCE_DIRS for p in sorted((ROOT / d).rglob("*.py"))
-             if p.resolve() != me and "_pb2" not in p.name]
+             if p.resolve() != me and "_pb2" not in p.name and ".venv" not in p.parts]
     assert len(files) > 10, files   # the scan did look at the project
     return files
 
@@ -448,7 +486,25 @@ def test_nothing_from_files_or_the_bus_is_executed():
                         hits.append(f"{p.relative_to(ROOT)}:{node.lineno}: allow_pickle not False")
             hits += [f"{p.relative_to(ROOT)}:{node.lineno}: import {m}" for m in mods
                      if m in FORBIDDEN_MODULES]
+        hits += _code_loading(str(p.relative_to(ROOT)), src)
     assert hits == [], "\n".join(hits)
+
+
+def test_code_is_loaded_in_the_sanctioned_place_and_the_scan_sees_every_way():
+    sanctioned = _code_loading("rig/detectors.py", (ROOT / "rig" / "detectors.py").read_text())
+    assert sanctioned == []
+    assert "exec_module" in (ROOT / "rig" / "detectors.py").read_text()     # the place is still there
+    bad = ["importlib.import_module(name)", "spec.loader.exec_module(mod)", "__import__(name)",
+           "runpy.run_path(p)", "importlib.util.spec_from_file_location('m', p)", "compile(src, p, 'exec')",
+           "exec(code)", "eval(text)", "class L(importlib.abc.SourceLoader): pass", "ctypes.CDLL(p)",
+           "importlib.reload(m)", "np.load(p)", "np.load(p, allow_pickle=True)", "numpy.load(p, allow_pickle=x)",
+           "m = importlib.util.module_from_spec(s)"]
+    fine = ["importlib.import_module('rig.commands')", "re.compile(r'x')", "np.load(p, allow_pickle=False)",
+            "self.exec_time = 1", "tomllib.loads(text)", "x = evaluate(y)"]
+    for line in bad:
+        assert _code_loading("rig/x.py", line + "\n"), line
+    for line in fine:
+        assert not _code_loading("rig/x.py", line + "\n"), line
 
 
 def test_the_scan_would_catch_what_it_looks_for():

@@ -4,7 +4,7 @@ bearing, a rattling journal. Use it in a campaign spec as
 
     [[detector]]
     name = "crest"
-    use = "../detectors/crest_factor.py:crest_factor"   # relative to the spec
+    use = "detectors/crest_factor.py:crest_factor"   # relative to the spec, inside its folder
     [detector.options]
     channels = ["support3_v", "support3_h"]
 """
