@@ -2,16 +2,28 @@
 VENV ?= .venv
 PYTHON ?= python3
 STAMP := $(VENV)/.installed
+# the versions CI tested (pip constraints): a fresh clone installs those, not whatever is newest
+CONSTRAINTS := constraints.txt
 
-.PHONY: install test test-fast run proto clean distclean
+.PHONY: install test test-fast run proto constraints clean distclean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --upgrade pip
-	$(VENV)/bin/python -m pip install -e '.[test]'
+	$(VENV)/bin/python -m pip install -c $(CONSTRAINTS) -e '.[test]'
 	touch $@
+
+# refresh the pins on purpose: upgrade what pyproject.toml pulls in, test, then pin what is
+# installed (tools/constraints.py: pyproject's requirements followed through their own)
+constraints:
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --upgrade pip
+	$(VENV)/bin/python -m pip install --upgrade -e '.[test]'
+	$(VENV)/bin/python tools/constraints.py > $(CONSTRAINTS).new
+	mv $(CONSTRAINTS).new $(CONSTRAINTS)
+	touch $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q

@@ -72,7 +72,8 @@ from pathlib import Path
 import numpy as np
 
 from . import scoring
-from .config import read_toml
+from .atomic import write_atomic
+from .config import is_loopback, read_toml
 from .detectors import RunData, code_file, resolve, run_detector
 from .scenario import parse_scenario, source_for
 
@@ -461,17 +462,31 @@ def _local(todo: list[Task], workers: int) -> Iterable[dict]:
                 os.environ[k] = v
 
 
-def _dask(todo: list[Task], workers: int, scheduler: str | None) -> Iterable[dict]:
+def _dask(todo: list[Task], workers: int, scheduler: str | None,
+          tls: tuple[str, str, str] | None = None) -> Iterable[dict]:
+    """Runs on Dask. Dask moves pickles both ways (tasks out, results back): whoever runs or
+    reaches the scheduler runs code in this process and on the workers. The LocalCluster
+    listens on loopback only, over TLS with a certificate made for the session; a remote
+    scheduler is reached over TLS with ``tls`` = (CA, certificate, key) files, or Dask's
+    own configuration (distributed.comm.tls) for a ``tls://`` address."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster, Security, as_completed
     except ImportError:
         raise ValueError("input: --backend dask needs the extra: pip install 'virtual-rotor-rig[dask]'") from None
     cluster = None
     if scheduler:
-        client = Client(scheduler)
+        security = None
+        if tls is not None:
+            security = Security(tls_ca_file=tls[0], tls_client_cert=tls[1], tls_client_key=tls[2],
+                                require_encryption=True)
+            scheduler = scheduler if "://" in scheduler else f"tls://{scheduler}"
+        elif not scheduler.startswith("tls://") and not is_loopback(scheduler.replace("://", "/", 1)):
+            print(f"campaign: the scheduler {scheduler} is reached unencrypted and unauthenticated, and Dask "
+                  f"moves pickles: use tls:// (--tls-ca-file, --tls-cert, --tls-key)", file=sys.stderr)
+        client = Client(scheduler, security=security)
     else:
         cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None, host="127.0.0.1", security=True)
         client = Client(cluster)
     try:
         futs = client.map(execute, [t.__dict__ for t in todo], pure=False)
@@ -486,9 +501,7 @@ def _dask(todo: list[Task], workers: int, scheduler: str | None) -> Iterable[dic
 # ---------------------------------------------------------------- the campaign
 
 def _write_json(path: Path, doc) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(doc, indent=1, allow_nan=False).encode())
 
 
 def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
@@ -516,7 +529,7 @@ def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
 
 def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, backend: str = "local",
                  scheduler: str | None = None, log: Callable[[str], None] | None = None,
-                 max_runs: int | None = None) -> dict:
+                 max_runs: int | None = None, tls: tuple[str, str, str] | None = None) -> dict:
     """Run what is not done yet, then score everything: returns the scores document."""
     log = log or (lambda m: print(m, file=sys.stderr))
     out = prepare_dir(spec, out, cfg)
@@ -537,7 +550,7 @@ def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, 
     log(f"campaign '{spec.name}': {len(all_tasks)} runs in {len(spec.classes)} classes, "
         f"{len(done)} done before, {len(todo)} to run ({backend}, {workers} worker{'s' * (workers != 1)})")
     t0 = time.perf_counter()
-    it = _dask(todo, workers, scheduler) if backend == "dask" else _local(todo, workers)
+    it = _dask(todo, workers, scheduler, tls) if backend == "dask" else _local(todo, workers)
     n_err = 0
     for k, r in enumerate(it, 1):
         _write_json(out / "runs" / f"{r['run_id']}.json", r)
@@ -715,7 +728,8 @@ def format_table(doc: dict) -> str:
 
 
 def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: str = "local",
-            scheduler: str | None = None, allow_code_outside: bool = False) -> int:
+            scheduler: str | None = None, allow_code_outside: bool = False,
+            tls: tuple[str, str, str] | None = None) -> int:
     """`rig campaign`: bad input raises ValueError('input: ...') (one line, exit 2)."""
     if backend not in ("local", "dask"):
         raise ValueError(f"input: --backend must be local or dask (got {backend!r})")
@@ -723,6 +737,9 @@ def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: s
         raise ValueError(f"input: --workers must be in 1..256 (got {workers})")
     if scheduler and backend != "dask":
         raise ValueError("input: --scheduler needs --backend dask")
+    if tls is not None and not scheduler:
+        raise ValueError("input: --tls-ca-file/--tls-cert/--tls-key are for a --scheduler (a LocalCluster "
+                         "makes its own)")
     import signal
 
     spec = load_spec(spec_path, allow_code_outside=allow_code_outside, log=lambda m: print(m, file=sys.stderr))
@@ -732,7 +749,7 @@ def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: s
 
     old = signal.signal(signal.SIGTERM, on_term)      # SIGTERM like Ctrl-C: workers stopped, results kept
     try:
-        doc = run_campaign(spec, cfg, Path(out), workers=workers, backend=backend, scheduler=scheduler)
+        doc = run_campaign(spec, cfg, Path(out), workers=workers, backend=backend, scheduler=scheduler, tls=tls)
     finally:
         signal.signal(signal.SIGTERM, old)
     print(format_table(doc))

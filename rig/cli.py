@@ -202,6 +202,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="local process pool (default) or Dask distributed (extra [dask])")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="with --backend dask: scheduler address (default: a LocalCluster of N workers)")
+    for flag, what in (("--tls-ca-file", "CA certificate the scheduler's is checked against"),
+                       ("--tls-cert", "this client's certificate"), ("--tls-key", "its private key")):
+        p.add_argument(flag, metavar="FILE", default=None, help=f"with --scheduler: TLS, {what} (PEM)")
     p.add_argument("--allow-code-outside-spec", action="store_true",
                    help="run detector code (file.py:function, module:function) from outside the spec's "
                         "folder tree too")
@@ -441,9 +444,14 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 def _campaign(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     _readable(args.spec, "SPEC")
+    tls_files = (args.tls_ca_file, args.tls_cert, args.tls_key)
+    if any(tls_files) and not all(tls_files):
+        raise UsageError("--tls-ca-file, --tls-cert and --tls-key go together")
+    for path, flag in zip(tls_files, ("--tls-ca-file", "--tls-cert", "--tls-key")):
+        _readable(path, flag)
     return importlib.import_module("rig.campaign").command(
         cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler,
-        allow_code_outside=args.allow_code_outside_spec)
+        allow_code_outside=args.allow_code_outside_spec, tls=tls_files if all(tls_files) else None)
 
 
 # Live monitors (diagnose --live, view) run niced: on 2 cores shared with the rig, the

@@ -1409,7 +1409,9 @@ def optimize_rrd(path: Path) -> bool:
     """Compact the chunks of an .rrd in place (``rerun rrd optimize``): smaller, loaded fully
     before a viewer's first frames, and with the footer (chunk manifest) the streaming sink
     leaves out. The file is left as it was if that fails."""
-    tmp = path.with_name(path.name + ".optimizing")
+    from .atomic import temporary_beside
+
+    tmp = temporary_beside(path, ".optimizing")     # ours, made exclusively: rerun writes over it
     try:
         subprocess.run([rerun_executable(), "rrd", "optimize", str(path), "-o", str(tmp)], env=viewer_env(),
                        stdin=subprocess.DEVNULL, capture_output=True, timeout=600, check=True)

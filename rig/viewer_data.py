@@ -293,22 +293,23 @@ def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
     every DOF on the ``ods_speeds_rpm`` grid (``.npz``: ``speeds_rpm``, ``Q``), then, when a
     path is given, the ``campbell_doc`` as JSON with critical speeds interpolated on the
     grid. Each file is written atomically as soon as it is ready."""
+    import io
     import os
     from pathlib import Path
 
     from sim.model import build_model
+
+    from .atomic import write_atomic
 
     with contextlib.suppress(OSError, AttributeError):
         os.nice(10)
     model = build_model(cfg)
 
     def atomic(path: str, write) -> None:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            write(f)
-        tmp.replace(p)
+        Path(path).parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        buf = io.BytesIO()
+        write(buf)
+        write_atomic(path, buf.getvalue())
 
     speeds = np.asarray(ods_speeds_rpm, float)
     Q = np.array([unbalance_shape(model, s) for s in speeds])

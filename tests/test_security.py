@@ -388,7 +388,7 @@ def test_every_example_config_parses_and_keeps_multicast_scouting_off(name):
 # ---------------------------------------------------------------------------------------
 # nothing read from a file or the bus is executed, and code is loaded in one place only
 
-SOURCE_DIRS = ("rig", "sim", "sensors", "replay", "bench", "examples", "tests")
+SOURCE_DIRS = ("rig", "sim", "sensors", "replay", "bench", "examples", "tests", "tools")
 FORBIDDEN_TEXT = [   # searched in code only (comments and string literals removed)
     (r"\b(c|_)?[Pp]ickle\b", "pickle"),
     (r"\bcloudpickle\b|\bdill\b|\bjoblib\b", "pickle-based serializers"),

@@ -1,0 +1,42 @@
+"""Files written whole or not at all, through a temporary file made safely beside them."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+
+def temporary_beside(path: Path, suffix: str = ".tmp") -> Path:
+    """A new empty file in ``path``'s directory, of a name nobody can guess or have planted
+    (``mkstemp``: created exclusively), with the mode ``path`` has or a new file would get."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    try:
+        mode = path.stat().st_mode & 0o777
+    except OSError:
+        mode = 0o666 & ~_umask()
+    os.chmod(tmp, mode)
+    return Path(tmp)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def write_atomic(path: str | Path, data: bytes) -> None:
+    """``data`` into ``path``: written to a ``temporary_beside`` it, then renamed over it;
+    a reader sees the old file or the new one, never a part."""
+    p = Path(path)
+    tmp = temporary_beside(p)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
