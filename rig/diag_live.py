@@ -66,6 +66,7 @@ class Alarm:
 
 MAX_RATE_HZ = 1e7          # a block claiming more is not from a DAQ: skipped
 MAX_BLOCK = 1 << 20        # samples per block
+MAX_CHANNELS = 32          # channels analysed (the rig has 8): a flood of new names is skipped
 
 
 class LiveAnalyzer:
@@ -114,6 +115,9 @@ class LiveAnalyzer:
             self.skipped += 1
             return []
         c = self.ch.get(m.channel)
+        if c is None and len(self.ch) >= MAX_CHANNELS:
+            self.skipped += 1
+            return []
         if c is None or c.fs != m.sample_rate_hz:
             c = self.ch[m.channel] = _Channel(m.sample_rate_hz, m.unit,
                                               int(round(self.window_s * m.sample_rate_hz)))
