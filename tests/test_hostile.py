@@ -264,7 +264,7 @@ def _mutated(kind: str, v) -> bytes:
 def test_mutated_logs_give_exit_2_or_what_they_hold_never_an_internal_error(tmp_path):
     cases: list[tuple[str, object]] = []
 
-    @FEW
+    @settings(FEW, max_examples=60)
     @given(_MUTATIONS)
     def collect(m):
         cases.append(m)
@@ -452,8 +452,9 @@ def _free_port() -> int:
 
 
 def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
-    """Each new rig id made the recorder ask its meta on its main loop, 2 s per unanswered
-    query: 20 fake ids held the recording (and, by back-pressure, the rig) 40 s."""
+    """Each new rig id made the recorder ask its meta on its main loop, 2 s per query that a
+    queryable takes and never answers: 20 fake ids held the recording (and, by
+    back-pressure, the rig) 40 s."""
     import threading
     import time
 
@@ -467,6 +468,8 @@ def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
     out = tmp_path / "r.mcap"
     done = {}
     t = threading.Thread(target=lambda: done.update(s=record(rec_session, out, stop=stop, log=lambda m: None)))
+    held = []                                                  # queries taken, never answered
+    silent = pub_session.declare_queryable("rig/*/meta", held.append)
     t.start()
     try:
         time.sleep(1.0)
@@ -486,6 +489,8 @@ def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
     finally:
         stop.set("test")
         t.join(60)
+        silent.undeclare()
+        held.clear()
         pub_session.close()
         rec_session.close()
     with LogFiles(out) as lf:
@@ -698,12 +703,12 @@ def test_the_snapshot_memory_is_bounded_by_bytes():
 
 
 def test_temporary_files_are_made_exclusively_beside_their_target(tmp_path):
-    from rig.atomic import write_atomic
+    from rig.campaign import _write_json
 
     target = tmp_path / "scores.json"
     planted = tmp_path / "scores.json.tmp"            # where a predictable name would have gone
     os.symlink(tmp_path / "victim", planted)
-    write_atomic(target, b"{}")
+    _write_json(target, {})
     assert target.read_bytes() == b"{}" and not (tmp_path / "victim").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scores.json", "scores.json.tmp"]
 
@@ -755,3 +760,16 @@ def test_mcap_is_bounded_above_and_make_install_uses_the_constraints():
         name = Requirement(r).name.lower()
         assert name in pins and "==" in pins[name], f"{name} is not pinned in constraints.txt"
         assert Requirement(r).specifier.contains(pins[name].split("==")[1]), pins[name]
+
+
+def test_replay_of_a_hostile_log_publishes_what_it_holds_and_refuses_the_lie(tmp_path):
+    bomb = mcap(tmp_path / "bomb.mcap", chunk(good_records(), frame=zstd_bomb_frame(1 << 36)),
+                chunk(good_records(2)))
+    speed = rec(Schema(id=2, name="rig.v1.Speed", encoding="protobuf", data=wire.file_descriptor_set(pb.Speed)))
+    junk_speed = mcap(tmp_path / "speed.mcap", chunk(speed + channel(3, "rig/v/speed", 2)
+                                                     + message(b"\xff\xff\xff", cid=3) + good_records(2)))
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    results = run_capped([["replay", str(f), "--max", "--wait-subscribers", "0", "--set", f"bus.endpoint={ep}"]
+                          for f in (bomb, junk_speed)], cap=VIEW_CAP_BYTES)
+    assert refused_cleanly(results[0]) and "corrupt" in results[0]["stderr"], _why(results[:1])
+    assert results[1]["code"] == 0, _why(results[1:])       # the log's bytes go out as they are
