@@ -31,7 +31,8 @@ The spec (TOML; paths relative to the spec's directory)::
 
     [[detector]]
     name = "fm"             # the label in the results (default: use)
-    use = "fm_sideband"     # built-in, "module:function" or "file.py:function" (rig.detectors)
+    use = "fm_sideband"     # built-in, "module:function" or "file.py:function" (rig.detectors):
+                            # Python code the spec names, run from the spec's folder tree only
     [detector.options]      # keyword arguments of the detector
     channels = ["frame3_v", "frame3_h"]
 
@@ -71,8 +72,9 @@ from pathlib import Path
 import numpy as np
 
 from . import scoring
-from .config import read_toml
-from .detectors import RunData, resolve, run_detector
+from .atomic import write_atomic
+from .config import is_loopback, read_toml
+from .detectors import RunData, code_file, resolve, run_detector
 from .scenario import parse_scenario, source_for
 
 SPEC_VERSION = 1
@@ -120,18 +122,23 @@ class CampaignSpec:
 
 # ---------------------------------------------------------------- the spec
 
-def load_spec(path: str | Path) -> CampaignSpec:
+def load_spec(path: str | Path, *, allow_code_outside: bool = False,
+              log: Callable[[str], None] | None = None) -> CampaignSpec:
     """Read and check a campaign spec; ValueError('input: ...') with one line."""
     p = Path(path)
     doc = read_toml(p, "campaign spec", lambda msg: ValueError(f"input: {msg}"))
     text = p.read_text()
     try:
-        return parse_spec(doc, base=p.resolve().parent, text=text)
+        return parse_spec(doc, base=p.resolve().parent, text=text, allow_code_outside=allow_code_outside, log=log)
     except ValueError as e:
         raise ValueError(f"input: campaign '{p}': {e}") from None
 
 
-def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpec:
+def parse_spec(doc: dict, *, base: Path, text: str | None = None, allow_code_outside: bool = False,
+               log: Callable[[str], None] | None = None) -> CampaignSpec:
+    """The spec from its TOML document. A detector that is Python code runs (here, to check
+    it, and in every run) only from the spec's folder tree unless ``allow_code_outside``;
+    ``log`` hears which file each one runs, before it runs."""
     for k in doc:
         if k not in ("campaign", "class", "detector"):
             raise ValueError(f"unknown table [{k}] (expected campaign, class, detector)")
@@ -154,12 +161,13 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
     raw = doc.get("class", [])
     if not isinstance(raw, list) or not raw:
         raise ValueError("needs at least one [[class]]")
-    names = set()
+    names: dict[str, str] = {}           # file name of its runs → class name
     for i, c in enumerate(raw):
         cs = _class(c, i, base, base_doc, dur, settle)
-        if cs.name in names:
-            raise ValueError(f"class[{i}].name {cs.name!r} is a duplicate")
-        names.add(cs.name)
+        if _safe(cs.name) in names:
+            raise ValueError(f"class[{i}].name {cs.name!r} is a duplicate of {names[_safe(cs.name)]!r} "
+                             f"(as the file name of its runs, {_safe(cs.name)!r})")
+        names[_safe(cs.name)] = cs.name
         classes.append(cs)
     if not any(not c.positive for c in classes):
         raise ValueError("needs a class without faults (the healthy runs to score against)")
@@ -171,6 +179,12 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
             if k not in ("name", "use", "options"):
                 raise ValueError(f"unknown key detector[{i}].{k} (expected name, use, options)")
         ds = DetectorSpec(name=str(d.get("name", d["use"])), use=str(d["use"]), options=dict(d.get("options", {})))
+        code, inside = code_file(ds.use, base=base)
+        if not (inside or allow_code_outside):
+            raise ValueError(f"detector[{i}] {ds.use!r} runs Python code outside the spec's folder ({code}): "
+                             f"move it beside the spec, or give --allow-code-outside-spec")
+        if code is not None and log is not None:
+            log(f"campaign: detector {ds.name!r} runs Python code from {code}")
         mod, sep, _ = ds.use.rpartition(":")
         if sep and mod.endswith(".py"):
             path = Path(mod) if Path(mod).is_absolute() else base / mod
@@ -317,7 +331,7 @@ def tasks(spec: CampaignSpec, cfg: dict) -> list[Task]:
                 ss = np.random.SeedSequence([spec.seed, ci, j])
                 seed = int(ss.generate_state(1)[0] % (2 ** 31))
                 doc = _draw(cs, np.random.default_rng(ss.spawn(1)[0]), point, seed)
-                out.append(Task(run_id=f"{cs.name}-{j:04d}", cls=cs.name, index=j, positive=cs.positive,
+                out.append(Task(run_id=f"{_safe(cs.name)}-{j:04d}", cls=cs.name, index=j, positive=cs.positive,
                                 doc=doc, cfg=cfg, window_s=spec.window_s, base=str(spec.base),
                                 detectors=[{"name": d.name, "use": d.use, "options": d.options,
                                             "source": d.source} for d in spec.detectors]))
@@ -448,17 +462,31 @@ def _local(todo: list[Task], workers: int) -> Iterable[dict]:
                 os.environ[k] = v
 
 
-def _dask(todo: list[Task], workers: int, scheduler: str | None) -> Iterable[dict]:
+def _dask(todo: list[Task], workers: int, scheduler: str | None,
+          tls: tuple[str, str, str] | None = None) -> Iterable[dict]:
+    """Runs on Dask. Dask moves pickles both ways (tasks out, results back): whoever runs or
+    reaches the scheduler runs code in this process and on the workers. The LocalCluster
+    listens on loopback only, over TLS with a certificate made for the session; a remote
+    scheduler is reached over TLS with ``tls`` = (CA, certificate, key) files, or Dask's
+    own configuration (distributed.comm.tls) for a ``tls://`` address."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster, Security, as_completed
     except ImportError:
         raise ValueError("input: --backend dask needs the extra: pip install 'virtual-rotor-rig[dask]'") from None
     cluster = None
     if scheduler:
-        client = Client(scheduler)
+        security = None
+        if tls is not None:
+            security = Security(tls_ca_file=tls[0], tls_client_cert=tls[1], tls_client_key=tls[2],
+                                require_encryption=True)
+            scheduler = scheduler if "://" in scheduler else f"tls://{scheduler}"
+        elif not scheduler.startswith("tls://") and not is_loopback(scheduler.replace("://", "/", 1)):
+            print(f"campaign: the scheduler {scheduler} is reached unencrypted and unauthenticated, and Dask "
+                  f"moves pickles: use tls:// (--tls-ca-file, --tls-cert, --tls-key)", file=sys.stderr)
+        client = Client(scheduler, security=security)
     else:
         cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None, host="127.0.0.1", security=True)
         client = Client(cluster)
     try:
         futs = client.map(execute, [t.__dict__ for t in todo], pure=False)
@@ -473,9 +501,7 @@ def _dask(todo: list[Task], workers: int, scheduler: str | None) -> Iterable[dic
 # ---------------------------------------------------------------- the campaign
 
 def _write_json(path: Path, doc) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(doc, indent=1, allow_nan=False).encode())
 
 
 def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
@@ -503,7 +529,7 @@ def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
 
 def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, backend: str = "local",
                  scheduler: str | None = None, log: Callable[[str], None] | None = None,
-                 max_runs: int | None = None) -> dict:
+                 max_runs: int | None = None, tls: tuple[str, str, str] | None = None) -> dict:
     """Run what is not done yet, then score everything: returns the scores document."""
     log = log or (lambda m: print(m, file=sys.stderr))
     out = prepare_dir(spec, out, cfg)
@@ -524,7 +550,7 @@ def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, 
     log(f"campaign '{spec.name}': {len(all_tasks)} runs in {len(spec.classes)} classes, "
         f"{len(done)} done before, {len(todo)} to run ({backend}, {workers} worker{'s' * (workers != 1)})")
     t0 = time.perf_counter()
-    it = _dask(todo, workers, scheduler) if backend == "dask" else _local(todo, workers)
+    it = _dask(todo, workers, scheduler, tls) if backend == "dask" else _local(todo, workers)
     n_err = 0
     for k, r in enumerate(it, 1):
         _write_json(out / "runs" / f"{r['run_id']}.json", r)
@@ -684,7 +710,8 @@ def plot_roc(out: Path, doc: dict) -> list[Path]:
 
 
 def _safe(name: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+    """A name as a file name inside --out: letters, digits, - and _ only, at most 100."""
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)[:100]
 
 
 def format_table(doc: dict) -> str:
@@ -701,7 +728,8 @@ def format_table(doc: dict) -> str:
 
 
 def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: str = "local",
-            scheduler: str | None = None) -> int:
+            scheduler: str | None = None, allow_code_outside: bool = False,
+            tls: tuple[str, str, str] | None = None) -> int:
     """`rig campaign`: bad input raises ValueError('input: ...') (one line, exit 2)."""
     if backend not in ("local", "dask"):
         raise ValueError(f"input: --backend must be local or dask (got {backend!r})")
@@ -709,16 +737,19 @@ def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: s
         raise ValueError(f"input: --workers must be in 1..256 (got {workers})")
     if scheduler and backend != "dask":
         raise ValueError("input: --scheduler needs --backend dask")
+    if tls is not None and not scheduler:
+        raise ValueError("input: --tls-ca-file/--tls-cert/--tls-key are for a --scheduler (a LocalCluster "
+                         "makes its own)")
     import signal
 
-    spec = load_spec(spec_path)
+    spec = load_spec(spec_path, allow_code_outside=allow_code_outside, log=lambda m: print(m, file=sys.stderr))
 
     def on_term(signum, frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
     old = signal.signal(signal.SIGTERM, on_term)      # SIGTERM like Ctrl-C: workers stopped, results kept
     try:
-        doc = run_campaign(spec, cfg, Path(out), workers=workers, backend=backend, scheduler=scheduler)
+        doc = run_campaign(spec, cfg, Path(out), workers=workers, backend=backend, scheduler=scheduler, tls=tls)
     finally:
         signal.signal(signal.SIGTERM, old)
     print(format_table(doc))
