@@ -65,7 +65,7 @@ PRESETS = {
                    {"stator.frame3.modal_mass": [6.0, 8.0, 12.0, 16.0],
                     "stator.frame3.coupling": [0.0, 0.3], "support3.housing_mass": [1.0, 4.0]}),
     },
-    # the whole study of the README (≈ 60 points, ≈ 15 min niced on this machine)
+    # the whole study of docs/calibration.md (≈ 60 points, ≈ 15 min niced on this machine)
     "readme": {
         "parallel": ({}, {"stator.frame3.modal_mass": [1.0, 3.0], "stator.frame3.coupling": [0.2, 0.4, 0.8],
                           "support3.housing_mass": [1.0, 4.0, 7.0, 10.0]}),

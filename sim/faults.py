@@ -104,7 +104,7 @@ class Clearance(Fault):
     feels it has grown for the time between onset_s and its start). The clearance is the c
     of the contact law of sim.bearing
     (paper eq. 21–22, Table 2 gives 0.2 mm); built in (onset ≤ 0), it is
-    ``bearing3.clearance`` and the housing is aligned for it (3 N static load, README);
+    ``bearing3.clearance`` and the housing is aligned for it (docs/calibration.md);
     appearing later, the housing stays where it was aligned and the journal drops into the
     larger clearance (the rotor's weight share moves to the 2# Support)."""
     clearance_m: float = 2.0e-4

@@ -1,4 +1,4 @@
-"""Calibration of the linear model to the paper (§4.1): README table rows."""
+"""Calibration of the linear model to the paper (§4.1): the rows of docs/calibration.md."""
 
 import numpy as np
 import pytest
@@ -60,7 +60,7 @@ def _pairs_below_450_at_rest(model):
 @pytest.mark.xfail(strict=True, reason="measured: 6 rotor pairs below the stator mode (50, 79, 112, 189, 271, "
                    "279 Hz at rest), the stator mode the 7th: the elongated shaft's own bending (112, 189 Hz) "
                    "and the 1# overhang rocking on the Disk 1 span (271, 279 Hz) are modes the paper's rotor "
-                   "does not have below 450 Hz; met only by an elongated shaft of 0.4 mm wall (README, Calibration)")
+                   "does not have below 450 Hz; met only by an elongated shaft of 0.4 mm wall (docs/calibration.md)")
 def test_five_mode_pairs_below_450_hz_the_fifth_the_stator_mode(model):
     """Paper §4.1, Fig. 14a and 15: five pairs of resonance lines within 450 Hz, the first
     four mostly rotor, the fifth the 3# Frame's local mode at 337.6 Hz."""

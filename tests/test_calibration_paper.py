@@ -82,7 +82,7 @@ def test_subcritical_2500_f_m_below_10_percent_at_support3():
 @pytest.mark.xfail(strict=True, reason="measured disk1 0.12 %, disk2 0.6 %, support3 10 %, sidebands "
                    "9.8 %/6.9 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %; over the 53 points run "
                    "of bench/study_nonlinear_calibration.py (frame topology, modal mass, coupling, "
-                   "housing mass, contact damping, load, film) disk2 stays 0.06–0.95 % (README)")
+                   "housing mass, contact damping, load, film) disk2 stays 0.06–0.95 % (docs/calibration.md)")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     for s, paper in PAPER_RATIOS_5600.items():
         assert 0.5 < at_5600[s]["ratio_f_m"] / paper < 2.0, s

@@ -137,7 +137,7 @@ def test_dask_backend_on_a_local_cluster(spec_file, tmp_path):
 def test_clearance_fault_auc_at_least_0_95(tmp_path):
     """Issue target: the built-in f_M sideband rule separates the documented clearance fault
     from healthy runs with AUC ≥ 0.95 at the default noise. The shipped campaign with 20 + 20
-    of its 40 + 40 runs (same draws; ≈ 30 s on 2 cores); README reports all 80."""
+    of its 40 + 40 runs (same draws; ≈ 30 s on 2 cores); docs/faults.md reports all 80."""
     import dataclasses
 
     spec = load_spec(ROOT / "examples/campaigns/clearance_roc.toml")

@@ -90,7 +90,7 @@ def test_supercritical_the_f_m_line_stands_out_at_frame3(at_5600):
                    "−7..−2 dB over the floor against an 11.5 dB threshold; at support3 the f_M band is "
                    "broadband (no line in one window, 292 Hz in the other); with a 300 N·s/m "
                    "film f_M ± f_r stand 10–13 dB out but the detector takes a 112 Hz whirl line "
-                   "for f_M; see the README (parameter study)")
+                   "for f_M; see docs/calibration.md (parameter study)")
 def test_supercritical_f_m_and_sidebands_detected_at_frame3_and_support3(at_5600):
     for s in ("frame3", "support3"):
         assert all(w["detected"] and abs(w["f_m_hz"] - 337.6) < 10 for w in at_5600[s]), s
@@ -136,7 +136,7 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
 
 @pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
                    "support3 6 %, support3 sidebands 8 %/6 % against the paper's 2.5/19.2/101.2 % "
-                   "and 52.2/59.7 %; no stator/housing/bearing value of the README's parameter study "
+                   "and 52.2/59.7 %; no stator/housing/bearing value of the parameter study in docs/calibration.md "
                    "lifts disk2 above 1 %")
 def test_ratios_within_a_factor_two_of_the_paper(at_5600):
     r = _ratios(at_5600, _f_m(at_5600))
