@@ -109,7 +109,7 @@ class _Assembler:
             self.add(which, np.concatenate([a, b]), np.block([[np.zeros((2, 2)), -kk], [-kk, np.zeros((2, 2))]]))
 
     def matrices(self) -> dict[str, np.ndarray]:
-        out = {w: np.zeros((self.n, self.n)) for w in ("M", "K", "G", "Kcrb", "Cf")}
+        out = {w: np.zeros((self.n, self.n)) for w in ("M", "K", "G", "Kcrb", "Cf", "Mfr", "Kfr", "Cfr")}
         for which, idx, mat in self.entries:
             out[which][np.ix_(idx, idx)] += mat
         return out
@@ -319,6 +319,8 @@ def build_model(cfg: dict) -> Model:
             asm.add("K", idx, sup["stiffness"] * Bl.T @ Bl)
         else:
             asm.spring(h, seat_of[s], sup["stiffness"])
+        if sup.get("damping", 0.0) > 0 and s not in carried and not (model_kind == "modal" and s in seat_map):
+            asm.spring(h, seat_of[s], sup["damping"], which="Cf")
         stations[s] = h
     if model_kind == "lumped":
         for fname, fr in st.items():
@@ -329,13 +331,17 @@ def build_model(cfg: dict) -> Model:
             fn = asm.node(fname, supports[fr["support"]]["x"], 2)
             stator_nodes.append(fname)
             asm.add("M", fn, np.diag([fr["modal_mass"]] * 2))
+            asm.add("Mfr", fn, np.diag([fr["modal_mass"]] * 2))
             # the frame's local mass sits in the load path housing → frame → casing: a share
             # `coupling` of its stiffness ties it to the housing, the rest to the casing
             k = fr["stiffness"] * fr["stiffness_scale"]
-            asm.spring(fn, stations[fr["support"]], k * fr["coupling"])
-            asm.spring(fn, seat_of[fr["support"]], k * (1.0 - fr["coupling"]))
+            beta_f = 2.0 * fr["damping_ratio"] / np.sqrt(k / fr["modal_mass"])
+            for which, kk in (("K", k), ("Kfr", k), ("Cfr", beta_f * k)):
+                asm.spring(fn, stations[fr["support"]], kk * fr["coupling"], which=which)
+                asm.spring(fn, seat_of[fr["support"]], kk * (1.0 - fr["coupling"]), which=which)
             if fr["support"] in carried:
                 asm.spring(stations[fr["support"]], fn, supports[fr["support"]]["stiffness"])
+                asm.spring(stations[fr["support"]], fn, supports[fr["support"]].get("damping", 0.0), which="Cf")
             stations[fname] = fn
             frame_dofs[fname] = fn
     elif model_kind == "modal":
@@ -352,7 +358,8 @@ def build_model(cfg: dict) -> Model:
     w1, w2 = 2 * np.pi * dmp["f1"], 2 * np.pi * dmp["f2"]
     alpha = 2 * dmp["ratio"] * w1 * w2 / (w1 + w2)
     beta = 2 * dmp["ratio"] / (w1 + w2)
-    C = alpha * M + beta * K + mats_out["Cf"]
+    C = (alpha * (M - mats_out["Mfr"]) + beta * (K - mats_out["Kfr"]) + mats_out["Cfr"]
+         + mats_out["Cf"])
     # ---- gravity along -y on every translational y DOF with mass
     g = cfg.get("gravity", {}).get("g", 0.0)
     ydir = np.zeros(asm.n)
