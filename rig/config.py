@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import datetime
+import ipaddress
 import json
 import math
 import operator
@@ -50,7 +51,7 @@ _BOUNDS: tuple[tuple[str, str, float], ...] = (
     ("rotor.disks[*].Id", ">=", 0),
     ("unbalance.disk1", ">=", 0), ("unbalance.disk2", ">=", 0),
     ("support*.stiffness", ">=", 0), ("support*.bearing_stiffness", ">=", 0),
-    ("support*.housing_mass", ">=", 0),
+    ("support*.housing_mass", ">=", 0), ("support*.damping", ">=", 0),
     ("bearing*.outer_diameter", ">=", 0), ("bearing*.inner_diameter", ">=", 0),
     ("bearing*.outer_raceway_diameter", ">=", 0), ("bearing*.inner_raceway_diameter", ">=", 0),
     ("bearing*.rollers", ">=", 1), ("bearing*.roller_diameter", ">", 0),
@@ -62,7 +63,7 @@ _BOUNDS: tuple[tuple[str, str, float], ...] = (
     ("stator.casing.length", ">", 0), ("stator.casing.r_out", ">", 0),
     ("stator.casing.r_in", ">=", 0), ("stator.casing.mount_stiffness", ">=", 0),
     ("stator.frame*.modal_mass", ">=", 0), ("stator.frame*.stiffness", ">=", 0),
-    ("stator.frame*.stiffness_scale", ">", 0),
+    ("stator.frame*.stiffness_scale", ">", 0), ("stator.frame*.damping_ratio", ">=", 0),
     ("damping.ratio", ">=", 0), ("damping.f1", ">", 0), ("gravity.g", ">=", 0),
     ("sim.fs", ">", 0), ("sim.modes", ">=", 0), ("sim.max_rpm", ">", 0), ("daq.sample_rate", ">", 0),
     ("run.rpm_low", ">=", 0), ("run.rpm_high", ">=", 0), ("run.ramp_up_s", ">", 0),
@@ -90,6 +91,21 @@ _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str:
 
 class ConfigError(ValueError):
     """A bad configuration; the message is one line naming the key or file."""
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Does a zenoh endpoint (``proto/host:port``, ``unixsock-stream/path``) stay on this
+    machine? A host name other than localhost counts as not (it may resolve anywhere)."""
+    proto, _, addr = endpoint.partition("/")
+    if proto.startswith("unixsock") or proto == "vsock":
+        return True
+    host = addr.split("#")[0].rpartition(":")[0].strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def load_config(path: str | Path | None = None, sets: Sequence[str] = ()) -> dict[str, Any]:

@@ -3,6 +3,7 @@ detectors, outputs, resuming after an interruption, a changed spec refused, the 
 backend on a LocalCluster."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -54,7 +55,8 @@ use = "DETECTOR:crest_factor"
 @pytest.fixture
 def spec_file(tmp_path):
     f = tmp_path / "spec.toml"
-    f.write_text(SPEC.replace("DETECTOR", str(ROOT / "examples" / "detectors" / "crest_factor.py")))
+    shutil.copy(ROOT / "examples" / "campaigns" / "detectors" / "crest_factor.py", tmp_path)   # beside the spec
+    f.write_text(SPEC.replace("DETECTOR", "crest_factor.py"))
     return f
 
 
@@ -137,7 +139,7 @@ def test_dask_backend_on_a_local_cluster(spec_file, tmp_path):
 def test_clearance_fault_auc_at_least_0_95(tmp_path):
     """Issue target: the built-in f_M sideband rule separates the documented clearance fault
     from healthy runs with AUC ≥ 0.95 at the default noise. The shipped campaign with 20 + 20
-    of its 40 + 40 runs (same draws; ≈ 30 s on 2 cores); README reports all 80."""
+    of its 40 + 40 runs (same draws; ≈ 30 s on 2 cores); docs/faults.md reports all 80."""
     import dataclasses
 
     spec = load_spec(ROOT / "examples/campaigns/clearance_roc.toml")
