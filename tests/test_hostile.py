@@ -152,9 +152,11 @@ def test_a_zstd_chunk_declaring_gigabytes_is_refused_as_corrupt_by_every_reader(
     results = run_capped(argvs)
     assert all(refused_cleanly(r) for r in results), _why(results)
     assert all("corrupt" in r["stderr"] and "byte" in r["stderr"] for r in results), _why(results)
-    # recover keeps what is readable and says what it lost: the chunk, named by its offset
+    # recover says what it lost: the chunk, named by its offset; with no message left to keep
+    # it writes no file (exit 2)
     results = run_capped([a for f in files.values() for a in reader_argvs(f, tmp_path, READERS[2:])])
-    assert all(r["code"] == 0 and "corrupt at byte" in r["stderr"] for r in results), _why(results)
+    assert all(r["code"] == 2 and "corrupt at byte" in r["stderr"] for r in results), _why(results)
+    assert not (tmp_path / "recovered.mcap").exists()
 
 
 def test_an_lz4_chunk_declaring_more_than_its_header_is_refused(tmp_path):
