@@ -1,7 +1,8 @@
 """Zenoh plumbing: the only module of the project that imports zenoh.
 
 Default setup (docs/design.md): a peer session on ``tcp/127.0.0.1:7447``, listening there when
-the port is free and connecting to it otherwise, multicast scouting off, every other
+the port is free and connecting to it otherwise (with ``listen``: listening there or
+failing), multicast scouting off, every other
 listener on loopback too, so nodes started in any order on one machine find each other
 and nothing is reachable from outside. ``--zenoh-config FILE`` (JSON5) replaces all of it.
 Data publishers are reliable with congestion control BLOCK: the default (DROP) would lose
@@ -133,9 +134,12 @@ def _say_exposure(where: list[str], why: str) -> None:
 
 
 def open_session(zenoh_config: str | Path | None = None, *,
-                 endpoint: str | None = None) -> zenoh.Session:
+                 endpoint: str | None = None, listen: bool = False) -> zenoh.Session:
     """Open a session: the user's config file, else listen on ``endpoint`` or connect to it.
-    A session that listens beyond loopback says so on stderr, once."""
+    ``listen``: listen there or fail (BusError naming the endpoint), never join whoever
+    holds the port (a port picked free and taken meanwhile would join another network).
+    A config file's listen endpoints fail when taken anyway. A session that listens beyond
+    loopback says so on stderr, once."""
     if zenoh_config is not None:
         c = load_zenoh_config(zenoh_config)
         _say_exposure(listens_beyond_loopback(c), f"as {zenoh_config} says")
@@ -149,8 +153,13 @@ def open_session(zenoh_config: str | Path | None = None, *,
     c.insert_json5("listen/endpoints", json.dumps([endpoint]))
     try:
         return zenoh.open(c)
-    except zenoh.ZError:
-        pass  # someone listens there already: join them
+    except zenoh.ZError as e:
+        if listen:
+            why = _why(e)
+            why = "the port is taken (another node or program listens there)" if "in use" in why else why
+            raise BusError(f"zenoh: cannot listen on {endpoint}: {why}; bus.listen (--listen) "
+                           f"says not to join it") from None
+        # someone listens there already: join them
     c = _base_config()
     c.insert_json5("listen/endpoints", json.dumps([_any_port(endpoint)]))
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -158,6 +167,12 @@ def open_session(zenoh_config: str | Path | None = None, *,
         return zenoh.open(c)
     except zenoh.ZError as e:
         raise BusError(f"zenoh: cannot open a session on {endpoint}: {_why(e)}") from None
+
+
+def node_session(cfg: dict, zenoh_config: str | Path | None) -> zenoh.Session:
+    """A node's session: the ``zenoh_config`` file if given, else the rig config's ``[bus]``
+    (``endpoint``, ``listen``)."""
+    return open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"], listen=cfg["bus"]["listen"])
 
 
 def _any_port(endpoint: str) -> str:

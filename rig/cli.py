@@ -96,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_simulate)
 
     zenoh_help = "zenoh JSON5 config (router, several hosts, TLS); default: peer on tcp/127.0.0.1:7447"
+    listen_help = ("listen on bus.endpoint, or fail (exit 2) when its port is taken, instead of joining "
+                   "whoever holds it (= --set bus.listen=true)")
     p = sub.add_parser("run", parents=[common], help="the live rig, paced to the wall clock, on zenoh")
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--rpm", type=float, metavar="R", help="constant speed (rpm) instead of the ramp")
@@ -107,6 +109,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="FILE.mcap", default=None, help="also record to this MCAP file")
     p.add_argument("--view", action="store_true", help="also start `rig view` (native where a display exists, else web)")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
+    p.add_argument("--listen", action="store_true", help=listen_help)
     p.add_argument("--realtime", action="store_true",
                    help="pace and publish under SCHED_RR (Linux; CAP_SYS_NICE or ulimit -r >= 10), "
                         "so blocks leave on time with every core busy (= --set run.realtime=true)")
@@ -125,6 +128,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="seconds after a trigger that go into its snapshot")
     p.add_argument("--snapshot-only", action="store_true", help="write the snapshots only, no continuous file")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
+    p.add_argument("--listen", action="store_true", help=listen_help)
     p.set_defaults(handler=_record)
 
     p = sub.add_parser("diagnose", parents=[common],
@@ -138,6 +142,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"with --live: lower this monitor's CPU priority by N (0–19, default {MONITOR_NICE}) "
                         "so that the rig keeps its pace on a busy machine")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
+    p.add_argument("--listen", action="store_true", help=listen_help)
     p.add_argument("--json", metavar="OUT", default=None, help="write the results as JSON")
     p.add_argument("--window", type=float, default=1.0, metavar="S", help="window length (s)")
     p.add_argument("--channels", metavar="A,B", action="append", default=None,
@@ -168,6 +173,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="wait up to S seconds for a subscriber, before the first message and whenever "
                         "none is left (default 2); then go on, counting what reaches nobody")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
+    p.add_argument("--listen", action="store_true", help=listen_help)
     p.set_defaults(handler=_replay)
 
     p = sub.add_parser("export", parents=[common], help="a log's channels as NPZ or CSV (the files rig diagnose reads)")
@@ -208,6 +214,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"live: lower the viewer's CPU priority by N (0–19, default {MONITOR_NICE}) "
                         "so that the rig keeps its pace on a busy machine")
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help=zenoh_help)
+    p.add_argument("--listen", action="store_true", help=listen_help)
     p.set_defaults(handler=_view)
 
     p = sub.add_parser("campaign", parents=[common],
@@ -275,6 +282,7 @@ def _run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
         if why := realtime_scheduling(probe=True):
             raise UsageError(f"{'--realtime' if args.realtime else 'run.realtime'}: {why}")
+    _listen(cfg, args)
     if args.scenario is not None:
         _readable(args.scenario, "--scenario")
         record = _output(args.record, "--record")
@@ -322,6 +330,7 @@ def _record(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     if args.snapshot_only and not snapshots:
         raise UsageError("--snapshot-only needs --snapshot-before and/or --snapshot-after")
     _readable(args.zenoh_config, "--zenoh-config")
+    _listen(cfg, args)
     nodes = importlib.import_module("rig.nodes")
     return nodes.record(cfg, out=out, key_expr=args.keys, zenoh_config=args.zenoh_config,
                         split_mb=args.split_mb, split_s=args.split_s,
@@ -344,6 +353,7 @@ def _replay(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     for f in args.files:
         _readable(f, "FILE")
     _readable(args.zenoh_config, "--zenoh-config")
+    _listen(cfg, args)
     nodes = importlib.import_module("rig.nodes")
     return nodes.replay(cfg, files=[Path(f) for f in args.files], options=options,
                         zenoh_config=args.zenoh_config, paused=args.paused,
@@ -394,6 +404,9 @@ def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
     _readable(args.campbell, "--campbell")
     _readable(args.zenoh_config, "--zenoh-config")
+    if paths is not None and args.listen:
+        raise UsageError("--listen is for the live viewer, not --from (a log needs no bus)")
+    _listen(cfg, args)
     if paths is None:
         _lower_priority(args.nice)
     viewer = importlib.import_module("rig.viewer")
@@ -413,6 +426,15 @@ def _exposure(cfg: dict[str, Any], sets: list[str]) -> None:
     if not is_loopback(ep) and not any(s.partition("=")[0].strip() == "bus.endpoint" for s in sets):
         raise UsageError(f"bus.endpoint '{ep}' (from --config) listens beyond this machine: give it on the "
                          f"command line (--set bus.endpoint={ep}) to mean it")
+
+
+def _listen(cfg: dict[str, Any], args: argparse.Namespace) -> None:
+    """``--listen`` into ``bus.listen``; refused beside ``--zenoh-config``, whose file says
+    where to listen (zenoh fails on a listen endpoint that is taken anyway)."""
+    cfg["bus"]["listen"] = cfg["bus"]["listen"] or args.listen
+    if cfg["bus"]["listen"] and args.zenoh_config is not None:
+        raise UsageError(f"{'--listen' if args.listen else 'bus.listen'} goes with bus.endpoint, not with "
+                         f"--zenoh-config (the file's own listen endpoints fail when taken)")
 
 
 def _speeds(cfg: dict[str, Any], rpm: float | None, ramp: str | None) -> tuple[float, float] | None:
@@ -448,6 +470,7 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
             if not (math.isfinite(v) and v > 0):
                 raise UsageError(f"{flag} must be > 0 s (got {v})")
         _readable(args.zenoh_config, "--zenoh-config")
+        _listen(cfg, args)
         _lower_priority(args.nice)
         try:
             params = diagnose._params(cfg, args.band, args.locked_orders, args.pfa)
@@ -458,6 +481,8 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
                                    hop_s=args.hop, params=params, channels=channels)
     if args.file is None:
         raise UsageError("diagnose needs FILE (.mcap, .npz, .csv) or --live")
+    if args.listen:
+        raise UsageError("--listen goes with --live (a recording needs no bus)")
     _readable(args.file, "FILE")
     return diagnose.command(cfg, args.file, json_out=args.json, window_s=args.window, channels=channels,
                             plots_dir=args.plots, band=args.band, locked_orders=args.locked_orders,

@@ -77,7 +77,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
     and the rig id is the rig's on the bus (``bus.Claim``), stopped last; with ``view`` a
     ``rig view`` (where it shows is its own default) that ends with the rig.
     ``faults``/``fault_seed``/``scenario``: a scenario's (rig.scenario), for RigSource."""
-    session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+    session = bus.node_session(cfg, zenoh_config)
     claim = bus.Claim(session, rig_id)        # checked once the model is built: the wait overlaps it
     viewer = recorder = None
     try:
@@ -186,7 +186,7 @@ def record(cfg: dict, *, out: Path, key_expr: str, zenoh_config: str | None,
 
     snapshots = snapshot_before_s is not None or snapshot_after_s is not None
     triggers: queue.Queue = queue.Queue()
-    session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+    session = bus.node_session(cfg, zenoh_config)
     try:
         with stop_on_signals() as stop, _trigger_key(triggers, snapshots) as interactive:
             where = f"{out}" if not snapshot_only else ""
@@ -283,7 +283,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
     rid = cfg["rig"]["id"]
     analyzer = LiveAnalyzer(window_s=window_s, hop_s=hop_s, params=params, rig_id=rid,
                             channels=channels)
-    session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+    session = bus.node_session(cfg, zenoh_config)
     pubs: dict[str, object] = {}
     n_reports, latencies = 0, []
     alarms: dict[str, Alarm] = {}             # per channel, latched (ALARM_ON/OFF_WINDOWS)
@@ -381,7 +381,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
             print(f"replay: warning: {line}", file=sys.stderr)
         window(log, options)              # options that do not fit the log: before the bus
         commands: queue.Queue = queue.Queue()
-        session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+        session = bus.node_session(cfg, zenoh_config)
         keep = bus.key_filter(options.keys) if options.keys else None
         claims = [bus.Claim(session, rid) for rid in sorted({rig_id(t) for t in log.topics()
                                                              if rig_id(t) and (keep is None or keep(t))})]

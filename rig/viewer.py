@@ -1480,7 +1480,7 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
         else:
             from . import bus
 
-            session = bus.open_session(zenoh_config, endpoint=cfg["bus"]["endpoint"])
+            session = bus.node_session(cfg, zenoh_config)
             try:
                 with stop_on_signals() as stop:
                     print(f"view: rig/{rig_id}/** on zenoh; Ctrl-C ends", file=sys.stderr, flush=True)

@@ -2,6 +2,8 @@
 liveliness. Each test uses its own port so a running rig on 7447 does not interfere."""
 
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -9,32 +11,64 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from loopback import free_endpoint, listening_session
+from loopback import until as _until
 
 from rig import bus, wire
 from rig import wire_pb2 as pb
 
-
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
 def two_sessions():
-    ep = _free_endpoint()
-    a = bus.open_session(endpoint=ep)      # the port is free: listens
+    a, ep = listening_session()           # listens (or fails: never joins a stranger's bus)
     b = bus.open_session(endpoint=ep)      # taken: connects
     yield a, b
     b.close()
     a.close()
 
 
-def _until(cond, timeout=5.0):
-    t = time.monotonic() + timeout
-    while time.monotonic() < t and not cond():
-        time.sleep(0.01)
-    return cond()
+def test_a_session_told_to_listen_fails_on_a_taken_port_naming_it_and_one_told_nothing_joins():
+    a, ep = listening_session()
+    try:
+        with pytest.raises(bus.BusError) as e:
+            bus.open_session(endpoint=ep, listen=True)
+        assert str(e.value).startswith(f"zenoh: cannot listen on {ep}: the port is taken") and "\n" not in str(e.value)
+        b = bus.open_session(endpoint=ep)                     # the default joins whoever listens there
+        assert _until(lambda: b.zid() in list(a.info.peers_zid()))
+        b.close()
+    finally:
+        a.close()
+    with socket.socket() as other:                            # not zenoh at all: refused the same way
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        ep = f"tcp/127.0.0.1:{other.getsockname()[1]}"
+        with pytest.raises(bus.BusError, match=f"cannot listen on {ep}: the port is taken"):
+            bus.open_session(endpoint=ep, listen=True)
+
+
+@pytest.mark.parametrize("argv", [["record", "--out", "{tmp}/r.mcap"], ["diagnose", "--live"],
+                                  ["replay", "{log}"], ["run", "--rpm", "3000", "--duration", "1"],
+                                  ["view", "--save", "{tmp}/v.rrd", "--duration", "1"]])
+def test_listen_on_a_taken_port_is_one_line_naming_the_endpoint_and_exit_2(argv, tmp_path):
+    from replay.writer import LogWriter
+
+    log = tmp_path / "one.mcap"
+    with LogWriter(log) as w:
+        w.write_outgoing(wire.Outgoing("rig/t/speed", "rig.v1.Speed", pb.Speed(rpm=1.0).SerializeToString(), 1, 0))
+    a, ep = listening_session()
+    try:
+        argv = [x.format(tmp=tmp_path, log=log) for x in argv]
+        r = subprocess.run([sys.executable, "-m", "rig", *argv, "--listen", "--set", f"bus.endpoint={ep}"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+    finally:
+        a.close()
+    assert r.returncode == 2, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last == (f"rig: error: zenoh: cannot listen on {ep}: the port is taken (another node or program "
+                    f"listens there); bus.listen (--listen) says not to join it"), r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "r.mcap").exists()
 
 
 def test_second_node_joins_the_first_and_a_plain_subscriber_decodes(two_sessions):
@@ -87,7 +121,8 @@ def test_inbox_applies_back_pressure_instead_of_dropping(two_sessions):
 
     th = threading.Thread(target=burst)
     th.start()
-    time.sleep(0.3)                      # the consumer is slow: the queue fills up
+    assert _until(lambda: inbox.qsize() >= 8)              # the consumer is slow: the queue fills up
+    assert inbox.qsize() == 8                              # and no further: the publisher waits
     seqs = []
     while len(seqs) < 300:
         item = inbox.get(5.0)
@@ -109,7 +144,7 @@ def test_inbox_batches_come_in_order_and_hold_the_publisher_back(two_sessions):
     th = threading.Thread(target=lambda: [pub.put(pb.SampleBlock(channel="x", sequence=i).SerializeToString())
                                           for i in range(500)])
     th.start()
-    time.sleep(0.3)
+    assert _until(lambda: inbox.qsize() >= 16)
     assert inbox.qsize() == 16                              # full: the publisher waits
     seqs = []
     while len(seqs) < 500:
@@ -175,7 +210,7 @@ def test_bad_zenoh_config_file_is_one_line(tmp_path):
 
 def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
     """examples/zenoh: a router and clients that only talk through it (ports made local)."""
-    ep = _free_endpoint()
+    ep = free_endpoint()
     port = ep.rsplit(":", 1)[1]
     ex = Path(__file__).resolve().parents[1] / "examples" / "zenoh"
     router_cfg = tmp_path / "router.json5"
@@ -240,7 +275,7 @@ def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):
     from pathlib import Path
 
     cfg = tmp_path / "client.json5"
-    cfg.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{_free_endpoint()}"] }} }}')
+    cfg.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{free_endpoint()}"] }} }}')
     r = subprocess.run([sys.executable, "-m", "rig", "record", "--out", str(tmp_path / "r.mcap"),
                         "--zenoh-config", str(cfg)], cwd=Path(__file__).resolve().parents[1],
                        capture_output=True, text=True, timeout=60)

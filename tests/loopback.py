@@ -1,0 +1,46 @@
+"""Loopback buses for tests, and waiting for a condition instead of sleeping.
+
+A port picked free is closed before a node takes it, so another process may take it
+meanwhile; the node that opens a test's bus therefore insists on listening
+(``listening_session``, ``rig ... --listen``): a stolen port fails loudly instead of
+joining another zenoh network."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Callable
+
+from rig import bus
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def listening_session(tries: int = 5):
+    """(a session listening on a free loopback port, its endpoint): the test's own bus, which
+    the nodes it starts join. Another port when the one picked was taken meanwhile."""
+    for _ in range(tries):
+        ep = free_endpoint()
+        try:
+            return bus.open_session(endpoint=ep, listen=True), ep
+        except bus.BusError as e:
+            err = e
+    raise err
+
+
+def until(cond: Callable[[], object], timeout_s: float = 5.0, every_s: float = 0.01) -> bool:
+    """Poll ``cond`` until it holds or ``timeout_s`` passes; its last value, as a bool."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(every_s)
+    return bool(cond())
