@@ -105,10 +105,10 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
             if why := realtime_scheduling():
                 raise ValueError(f"run.realtime: {why}")
             print(f"rig: pacing and publishing under SCHED_RR priority {RT_PRIORITY}", file=sys.stderr)
-        if recorder is not None and not _wait_token(session, f"rig/{rig_id}/node/recorder", 20.0):
+        if recorder is not None and not _wait_token(session, f"rig/{rig_id}/node/recorder", 20.0, recorder):
             raise ValueError(f"input: the recorder for {quoted(record)} did not come up")
-        if viewer is not None:
-            time.sleep(3.0)            # let the viewer subscribe before the first block
+        if viewer is not None and not _wait_token(session, f"rig/{rig_id}/node/viewer", 20.0, viewer):
+            print("rig: the viewer did not come up; going on without it", file=sys.stderr)
         speeds = " → ".join(f"{v:.0f}" for i, v in enumerate(profile.rpm) if i == 0 or v != profile.rpm[i - 1])
         print(f"rig '{rig_id}': {source.duration_s:g} s, {speeds} rpm, blocks of {source.block_s * 1e3:.0f} ms at "
               f"×{speed_factor:g} wall-clock pace, on zenoh (keys rig/{rig_id}/...)", file=sys.stderr)
@@ -156,11 +156,17 @@ def _run_live(source, session, speed_factor, stop, wait, lease_s):
                     log=lambda line: print(("\n" if tty else "") + line, file=sys.stderr, flush=True))
 
 
-def _wait_token(session, key: str, timeout_s: float) -> bool:
+def _wait_token(session, key: str, timeout_s: float, proc: subprocess.Popen) -> bool:
+    """Wait for the liveliness token ``key`` of the node ``proc`` started: False after the
+    timeout, or at once when ``proc`` ends first."""
     seen = bus.StopFlag()
     sub = bus.watch_liveliness(session, key, lambda k, alive: alive and seen.set(k))
+    t_end = time.monotonic() + timeout_s
     try:
-        return seen.wait(timeout_s)
+        while not seen.wait(0.1):
+            if proc.poll() is not None or time.monotonic() >= t_end:
+                return False
+        return True
     finally:
         sub.undeclare()
 

@@ -1349,6 +1349,7 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
     from . import bus
 
     inbox = bus.Inbox(session, f"rig/{rig_id}/**", maxsize=8192, drop_when_full=True)
+    tok = bus.token(session, f"rig/{rig_id}/node/viewer")     # subscribed: a rig run --view waits for it
     v = RigViewer(sink.rec, cfg, rig_id=rig_id, options=opt, live=True, snapshots=sink.mode != "save")
     if sink.mode == "save":
         v.opt.refresh_s = 30.0
@@ -1398,6 +1399,7 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
                 if now - finished_at > 1.0:
                     stop.set("rig finished")
     finally:
+        tok.undeclare()
         inbox.close()
     s = v.finish()
     s["wall_s"] = time.monotonic() - t_start
