@@ -6,14 +6,15 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import jitter
 import numpy as np
 import pytest
+from loopback import free_endpoint, listening_session, until
 from mcap.reader import make_reader
 
 from rig import bus, wire
@@ -21,12 +22,6 @@ from rig import wire_pb2 as pb
 from rig.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def _rig(*args, timeout=120, **kw):
@@ -62,17 +57,17 @@ def _wait_node(session, key, timeout=30.0):
 
 
 def _record_replay(tmp_path, src, *replay_args, record_args=(), name="rec.mcap"):
-    """Start a recorder, replay ``src`` into it, return (recorded files, replay, recorder stderr)."""
-    ep = _free_endpoint()
+    """On the test's own bus, start a recorder, replay ``src`` into it, return (recorded
+    files, replay, recorder stderr)."""
+    s, ep = listening_session()
     out = tmp_path / name
-    rec = _recorder(out, ep, *record_args)
-    s = bus.open_session(endpoint=ep)
     try:
+        rec = _recorder(out, ep, *record_args)
         _wait_node(s, "rig/any/node/recorder")                # the recorder subscribes first
+        r = _rig("replay", *map(str, src), "--set", f"bus.endpoint={ep}", *replay_args)
+        _, err = rec.communicate(timeout=60)
     finally:
         s.close()
-    r = _rig("replay", *map(str, src), "--set", f"bus.endpoint={ep}", *replay_args)
-    _, err = rec.communicate(timeout=60)
     assert rec.returncode == 0, err
     assert r.returncode == 0, r.stderr
     files = sorted(tmp_path.glob(out.stem + "*.mcap"))
@@ -184,9 +179,9 @@ def test_a_recorder_given_a_replay_with_a_hole_counts_only_what_precedes_it_and_
         msgs = [m for m in lf.messages() if m.encoding == "protobuf"][:60]
     sent = Sent("t")
     marks = [sent.add(m) for m in msgs]
-    ep, out = _free_endpoint(), tmp_path / "rec.mcap"
+    s, ep = listening_session()
+    out = tmp_path / "rec.mcap"
     rec = _recorder(out, ep)
-    s = bus.open_session(endpoint=ep)
     pubs = {}
     try:
         _wait_node(s, "rig/any/node/recorder")
@@ -264,7 +259,7 @@ def test_split_recording_given_together_replays_as_one(log, tmp_path):
     assert [(t, d) for t, d, _ in got] == [(t, d) for t, d, _ in orig]
 
 
-TIMING_TARGET_MS = 5.0      # issue 6: timing error at 1×, p99
+TIMING_TARGET_MS = 5.0      # timing error of a paced replay, p99 about the median
 
 
 class _FloorAlongside:
@@ -295,22 +290,33 @@ class _FloorAlongside:
         return float(np.percentile(jitter_ms(np.repeat(late, w)), 99))
 
 
-def _zenoh_floor_p99(msgs) -> float:
+def _zenoh_floor_p99(msgs, rate=1.0) -> float:
     """p99 timing error (ms, about the median) of plain zenoh putting messages of the
-    log's sizes at the log's times to a subscriber in another process (``ZenohFloor``);
-    a lost message counts as infinitely late."""
+    log's sizes at the log's times (÷ ``rate``) to a subscriber in another process
+    (``ZenohFloor``); a lost message counts as infinitely late."""
     from replay.timing import ZenohFloor, jitter_ms
 
     t0 = msgs[0][2]
-    late = ZenohFloor([(m[2] - t0) / 1e9 for m in msgs], [len(m[1]) for m in msgs]).result()
+    late = ZenohFloor([(m[2] - t0) / 1e9 / rate for m in msgs], [len(m[1]) for m in msgs]).result()
     return float(np.percentile(jitter_ms(late), 99, method="higher"))   # "higher": a lost (inf) stays inf, not nan
 
 
-def _floor_skip(floor_p99: float, what: str) -> None:
-    if floor_p99 >= TIMING_TARGET_MS:
-        pytest.skip(f"this machine's own floor is above the {TIMING_TARGET_MS:g} ms target: a plain process "
-                    f"sleeping to the log's times and handing each to another through a pipe was "
-                    f"{floor_p99:.1f} ms off at p99 (measured alongside); {what} (bytes and order checked)")
+def _judge_timing(what: str, late_s: np.ndarray, msgs, floor: _FloorAlongside, got, rate=1.0) -> None:
+    """The jitter check of a paced replay, last in its test: each message's lateness
+    (``late_s``) about the median, p99 within the target, judged against this machine's
+    floor (``jitter.judge``): the pipe floor measured alongside and, when the replay misses
+    with that floor quiet, plain zenoh on the same schedule right after (on some days
+    zenoh's put itself blocked 8-50 ms here with the pipe floor quiet: if plain zenoh
+    cannot keep the target now, no replay on it can)."""
+    from replay.timing import jitter_ms
+
+    err = jitter_ms(late_s)
+    p99 = float(np.percentile(err, 99))
+    floor_ms, how = floor.p99_ms(got), "a process sleeping to the log's times, handing each on through a pipe"
+    if p99 >= TIMING_TARGET_MS and floor_ms < TIMING_TARGET_MS:
+        floor_ms, how = _zenoh_floor_p99(msgs, rate), "plain zenoh on the log's schedule and sizes, right after"
+    jitter.judge(what, p99, TIMING_TARGET_MS, floor_ms, floor=how,
+                 detail=f"p50 {np.percentile(err, 50):.2f} ms, max {err.max():.1f} ms")
 
 
 def test_plain_zenohs_floor_puts_each_message_at_its_time_and_loses_none():
@@ -325,64 +331,52 @@ def test_plain_zenohs_floor_puts_each_message_at_its_time_and_loses_none():
 
 
 def test_one_x_keeps_the_original_timing(log, tmp_path):
-    """1×: every message reaches the recorder when the log says, within 5 ms at p99 (about
-    the median: a constant latency is not a timing error), and the run lasts as long as
-    the log — judged whenever this machine itself can wake a process and hand something
-    to another within that. Only when its floor, measured alongside, is above the target
-    is the timing skipped, and the reason says so; and when the replay misses where plain
-    zenoh on the same schedule does not, it fails."""
-    from replay.timing import jitter_ms
-
+    """1×: every message reaches the recorder, in order, and the run lasts as long as the
+    log within 0.02 s, on any machine; each message when the log says, within 5 ms at p99
+    (about the median: a constant latency is not a timing error), is the jitter check:
+    skipped only when this machine's own floor misses that too (``_judge_timing``)."""
     orig, _ = _messages([log], log_time_order=True)
     floor = _FloorAlongside(orig)
     files, r, _ = _record_replay(tmp_path, [log])
     got, _ = _messages(files, log_time_order=False)
-    floor_p99 = floor.p99_ms(got)
     assert [d for _, d, _ in got] == [d for _, d, _ in orig]
-    err = jitter_ms((np.array([g[2] for g in got], float) - np.array([o[2] for o in orig], float)) / 1e9)
-    p99 = float(np.percentile(err, 99))
-    wall = (got[-1][2] - got[0][2]) / 1e9
-    _floor_skip(floor_p99, f"replay timing error p50 {np.percentile(err, 50):.2f} ms, p99 {p99:.1f} ms, "
-                           f"span {wall:.3f} s of {(orig[-1][2] - orig[0][2]) / 1e9:.3f} s")
-    assert wall == pytest.approx((orig[-1][2] - orig[0][2]) / 1e9, abs=0.02)
-    if p99 >= TIMING_TARGET_MS:
-        # on some days zenoh's put itself blocked 8-50 ms here with the pipe floor quiet.
-        # Plain zenoh on the same schedule, right after, says whether the library can keep
-        # 5 ms on this machine now: if not, no replay on it can, and the timing is skipped
-        zf = _zenoh_floor_p99(orig)
-        what = (f"replay timing error p99 {p99:.1f} ms, max {err.max():.1f} ms; plain zenoh on the "
-                f"log's schedule and sizes, right after, p99 {zf:.1f} ms")
-        if zf >= TIMING_TARGET_MS:
-            pytest.skip(f"zenoh's own floor on this machine is above the {TIMING_TARGET_MS:g} ms target: {what}")
-        pytest.fail(f"{what}: the replay is off where plain zenoh is not")
+    late_s = (np.array([g[2] for g in got], float) - np.array([o[2] for o in orig], float)) / 1e9
+    # the run's length against the log's: how much later its last tenth of messages came
+    # than its first tenth, each by its median (one message held up by the host, first or
+    # last, does not decide it; a replay off its pace or paused on the way does)
+    tenth = len(late_s) // 10
+    longer_s = float(np.median(late_s[-tenth:]) - np.median(late_s[:tenth]))
+    first_to_last = (got[-1][2] - got[0][2]) / 1e9
+    assert abs(longer_s) < 0.02, (longer_s, first_to_last, (orig[-1][2] - orig[0][2]) / 1e9)
+    _judge_timing("1x replay timing error", late_s, orig, floor, got)
 
 
 def test_rate_scales_the_timing(log, tmp_path):
+    """×4 over 1 s of the log: every message of the window, in order; the arrival times
+    against the log's a line of slope 1/4 within 2 %, on any machine; each message's time
+    on that schedule within 5 ms at p99 is the jitter check, as at 1×."""
     orig, _ = _messages([log], log_time_order=True)
     t0 = orig[0][2]
     window = [o for o in orig if 0.5e9 <= o[2] - t0 < 1.5e9]
     floor = _FloorAlongside(window, rate=4.0)
     files, r, _ = _record_replay(tmp_path, [log], "--rate", "4", "--start", "0.5", "--end", "1.5")
     got, _ = _messages(files, log_time_order=False)
-    floor_p99 = floor.p99_ms(got)
     assert [d for _, d, _ in got] == [d for _, d, _ in window]
-    # the arrival times against the log's: a line of slope 1/4. Fitted over every message, so
-    # that one late instant (the stall of the 1x test, once the first message 30 ms late in
-    # a fresh clone, with the floor quiet) does not decide it, while a wrong rate would
+    # fitted over every message, so that one late instant (a host stall, once the first
+    # message 30 ms late in a fresh clone) does not decide it, while a wrong rate would
     log_s = (np.array([w[2] for w in window], float) - window[0][2]) / 1e9
     got_s = (np.array([g[2] for g in got], float) - got[0][2]) / 1e9
     slope = float(np.polyfit(log_s, got_s, 1)[0])
-    _floor_skip(floor_p99, f"the ×4 replay's arrival times against the log's: slope {slope:.4f} (1/4 = 0.25)")
     assert slope == pytest.approx(1 / 4, rel=0.02), (slope, got_s[-1], log_s[-1] / 4)
+    _judge_timing("x4 replay timing error", got_s - log_s / 4, window, floor, got, rate=4.0)
 
 
 def test_topics_filter_and_loop(log, tmp_path):
     """--loop replays the rig's 'finished' status every pass: the recorder must not stop
     on it; the replay ends on a 'quit' over the control key."""
-    ep = _free_endpoint()
+    s, ep = listening_session()
     out = tmp_path / "loop.mcap"
     rec = _recorder(out, ep)
-    s = bus.open_session(endpoint=ep)
     try:
         _wait_node(s, "rig/any/node/recorder")
         statuses = []
@@ -392,7 +386,7 @@ def test_topics_filter_and_loop(log, tmp_path):
                                "--topics", "rig/*/s$*/**", "--set", f"bus.endpoint={ep}"],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         # a bad key expression is refused before anything is published
-        r = _rig("replay", str(log), "--topics", "rig/*/s*", "--set", f"bus.endpoint={_free_endpoint()}")
+        r = _rig("replay", str(log), "--topics", "rig/*/s*", "--set", f"bus.endpoint={free_endpoint()}")
         assert r.returncode == 2 and "not a zenoh key expression" in r.stderr
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and sum(1 for x in statuses if x.node == "rig" and x.state == "finished") < 3:
@@ -420,9 +414,12 @@ def test_topics_filter_and_loop(log, tmp_path):
     assert replay_status[-1].message == "quit" and "(quit)" in rout
 
 
+def _paused(statuses) -> bool:
+    return any(x.node == "replay" and x.state == "paused" for x in statuses)
+
+
 def test_pause_step_resume_over_the_control_key(log, tmp_path):
-    ep = _free_endpoint()
-    s = bus.open_session(endpoint=ep)
+    s, ep = listening_session()
     inbox = bus.Inbox(s, "rig/virtual/sensor/**")
     statuses = []
     sub = s.declare_subscriber("rig/virtual/status",
@@ -432,9 +429,7 @@ def test_pause_step_resume_over_the_control_key(log, tmp_path):
                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_node(s, "rig/virtual/node/replay")
-        t = time.monotonic() + 30
-        while time.monotonic() < t and not any(x.node == "replay" and x.state == "paused" for x in statuses):
-            time.sleep(0.02)
+        assert until(lambda: _paused(statuses), 30.0)
         assert inbox.get(0.5) is None                                  # paused: nothing
         for _ in range(3):
             bus.put(s, "rig/virtual/control/replay", "step")
@@ -467,9 +462,11 @@ def test_keyboard_on_a_terminal(log, tmp_path):
 
     master, slave = pty.openpty()
     before = termios.tcgetattr(slave)
-    ep = _free_endpoint()
-    s = bus.open_session(endpoint=ep)
+    s, ep = listening_session()
     inbox = bus.Inbox(s, "rig/virtual/sensor/**")
+    statuses = []
+    sub = s.declare_subscriber("rig/virtual/status",
+                               lambda smp: statuses.append(pb.RigStatus.FromString(smp.payload.to_bytes())))
 
     def controlling_tty():
         os.setsid()
@@ -482,7 +479,7 @@ def test_keyboard_on_a_terminal(log, tmp_path):
                           text=True, preexec_fn=controlling_tty)
     try:
         _wait_node(s, "rig/virtual/node/replay")
-        time.sleep(1.0)
+        assert until(lambda: _paused(statuses), 30.0)        # its terminal in cbreak mode, read from now on
         os.write(master, b"ss")
         got = [inbox.get(5.0) for _ in range(2)]
         assert all(g is not None for g in got) and inbox.get(0.5) is None
@@ -492,6 +489,7 @@ def test_keyboard_on_a_terminal(log, tmp_path):
         out, err = rp.communicate(timeout=30)
     finally:
         inbox.close()
+        sub.undeclare()
         s.close()
     assert rp.returncode == 0, err
     assert "(quit)" in out and "keys: space pause/resume" in err
@@ -501,7 +499,8 @@ def test_keyboard_on_a_terminal(log, tmp_path):
 
 
 def test_with_nobody_listening_a_replay_waits_then_counts_what_reached_nobody(log):
-    r = _rig("replay", str(log), "--max", "--wait-subscribers", "0.5", "--set", f"bus.endpoint={_free_endpoint()}")
+    r = _rig("replay", str(log), "--max", "--wait-subscribers", "0.5", "--listen",
+             "--set", f"bus.endpoint={free_endpoint()}")
     assert r.returncode == 0, r.stderr
     assert "replay: no subscriber for 0.5 s; going on" in r.stderr
     n = int(re.search(r"replay: (\d+) messages", r.stdout)[1])
@@ -512,8 +511,7 @@ def test_a_replay_waits_for_its_subscribers_to_come_back(log):
     """1x: its only subscriber leaves 0.5 s in and another comes 1 s later. The replay
     waits meanwhile instead of publishing into nowhere: the newcomer gets the rest of the
     log, in order, none missing; the replay says how long it waited."""
-    ep = _free_endpoint()
-    s = bus.open_session(endpoint=ep)
+    s, ep = listening_session()
     first = bus.Inbox(s, "rig/virtual/**")
     rp = subprocess.Popen([sys.executable, "-m", "rig", "replay", str(log), "--wait-subscribers", "10",
                            "--set", f"bus.endpoint={ep}"], cwd=ROOT, stdout=subprocess.PIPE,
@@ -569,7 +567,7 @@ def test_truncated_log_replays_what_it_holds(log, tmp_path):
 def test_bad_input_is_one_line_exit_2(argv, needle, log, capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
     argv = [str(log) if a == "X" else a for a in argv]
-    assert main([*argv, "--set", f"bus.endpoint={_free_endpoint()}"]) == 2
+    assert main([*argv, "--set", f"bus.endpoint={free_endpoint()}"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rig: error: ") and err.count("\n") == 1 and needle in err, err
 
@@ -583,13 +581,13 @@ def test_corrupt_log_is_refused(log, tmp_path, capsys):
     bad = tmp_path / "bad.mcap"
     at = ci.chunk_start_offset
     bad.write_bytes(raw[:at] + b"\x42" * 64 + raw[at:])
-    assert main(["replay", str(bad), "--set", f"bus.endpoint={_free_endpoint()}"]) == 2
+    assert main(["replay", str(bad), "--set", f"bus.endpoint={free_endpoint()}"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rig: error: ") and err.count("\n") == 1 and f"is corrupt at byte {at}" in err
     flipped = bytearray(raw)
     flipped[ci.chunk_start_offset + ci.chunk_length - 100] ^= 0xFF
     bad.write_bytes(bytes(flipped))
-    r = _rig("replay", str(bad), "--max", "--wait-subscribers", "0", "--set", f"bus.endpoint={_free_endpoint()}")
+    r = _rig("replay", str(bad), "--max", "--wait-subscribers", "0", "--set", f"bus.endpoint={free_endpoint()}")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("rig: error: ") and "is corrupt at byte" in last and "chunk" in last

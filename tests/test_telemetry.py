@@ -3,7 +3,6 @@
 every channel is complete by sequence and decodes with nothing but the file's schemas."""
 
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -11,24 +10,20 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import jitter
 import numpy as np
 import pytest
 import zenoh
+from loopback import free_endpoint, listening_session, until
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from rig import wire
 
 ROOT = Path(__file__).resolve().parents[1]
-LIVE_FLOOR_P99_MS: list[float] = []     # sleep-loop wake lateness during the live run
+LIVE_FLOOR_MS: list[np.ndarray] = []    # how late a plain sleep loop woke during the live run (ms)
 TOPICS = {f"rig/virtual/sensor/{c}" for c in wire.CHANNELS} | {
     "rig/virtual/speed", "rig/virtual/keyphasor", "rig/virtual/truth", "rig/virtual/status"}
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def _read(path: Path):
@@ -59,22 +54,32 @@ def offline(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    ep = _free_endpoint()
     p = tmp_path_factory.mktemp("live") / "live.mcap"
-    # an outside listener: a plain zenoh subscriber, decoding by the encoding's schema name
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps([ep]))
+    # an outside listener: a plain zenoh subscriber, decoding by the encoding's schema name;
+    # it listens (another port when the one picked was taken meanwhile), the nodes join it
+    for _ in range(5):
+        ep = free_endpoint()
+        c = zenoh.Config()
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("listen/endpoints", json.dumps([ep]))
+        try:
+            session = zenoh.open(c)
+            break
+        except zenoh.ZError:
+            continue
     seen = defaultdict(list)
-    with zenoh.open(c) as s:
+    with session as s:
         sub = s.declare_subscriber("rig/**", lambda smp: seen[str(smp.key_expr)].append(
             (str(smp.encoding), smp.payload.to_bytes())))
         # live diagnostics alongside, as users run them; the rig's recorder records its reports
+        diag_up = threading.Event()
+        watch = s.liveliness().declare_subscriber("rig/virtual/node/diag", lambda smp: diag_up.set(), history=True)
         diag = subprocess.Popen([sys.executable, "-m", "rig", "diagnose", "--live",
                                  "--set", f"bus.endpoint={ep}"], cwd=ROOT,
                                 stderr=subprocess.PIPE, text=True)
-        time.sleep(3.0)                                   # let it subscribe before the rig starts
+        assert diag_up.wait(60.0), "rig diagnose --live never came up"   # subscribed before the rig starts
+        watch.undeclare()
         # the floor: how late a plain sleep loop wakes on this machine while the rig runs
         late, done = [], threading.Event()
 
@@ -92,7 +97,7 @@ def live(tmp_path_factory):
         wall = time.monotonic() - t0
         done.set()
         th.join()
-        LIVE_FLOOR_P99_MS.append(1e3 * float(np.percentile(late, 99)))
+        LIVE_FLOOR_MS.append(1e3 * np.array(late))
         _, diag_err = diag.communicate(timeout=60)
         sub.undeclare()
     assert r.returncode == 0, r.stderr
@@ -155,20 +160,22 @@ def test_live_run_is_paced_to_the_wall_clock_and_complete(live):
     status = [m[3] for m in data["rig/virtual/status"]]
     assert status[-1].state == "finished"
     assert "p99" in r.stdout
-    # the 50 ms p99 target, when the machine lets a plain sleep loop wake on time; on a
-    # machine busy with other work the figure is reported (bench/bench_live_soak.py) not judged
-    p99, floor = float(np.percentile(lat_ms, 99)), LIVE_FLOOR_P99_MS[0]
-    if floor > 10.0:
-        pytest.skip(f"machine busy: a sleep loop woke {floor:.0f} ms late at p99; rig p99 {p99:.0f} ms")
-    assert p99 < 50.0, lat_ms
-    assert status[-1].overruns == 0
+    # no block more than a block period late (an overrun): a rig that falls behind its pace
+    # overruns block after block; the host holding a thread up past one period, as a plain
+    # sleep loop alongside saw it, may account for one overrun each time, never more
+    floor_ms, block_ms = LIVE_FLOOR_MS[0], 1e3 * (pt[1] - pt[0]) / 1e9
+    stalls = int(np.sum(floor_ms > block_ms))
+    assert status[-1].overruns <= stalls, (status[-1].overruns, stalls, r.stdout)
+    # the 50 ms p99 target, judged against the floor: a sleep loop's p99 over 10 ms is a
+    # machine busy with other work (the figure is then reported by bench/bench_live_soak.py)
+    jitter.judge("live publish latency", float(np.percentile(lat_ms, 99)), 50.0,
+                 float(np.percentile(floor_ms, 99)), floor_limit_ms=10.0, floor="a 10 ms sleep loop in the test")
 
 
-def _publish_blocks(ep: str, seqs, *, wait_s: float = 20.0):
+def _publish_blocks(s, seqs, *, wait_s: float = 20.0) -> None:
     from rig import bus
     from rig import wire_pb2 as pb
 
-    s = bus.open_session(endpoint=ep)
     pub = bus.data_publisher(s, "rig/virtual/sensor/disk1_v", "rig.v1.SampleBlock")
     assert bus.wait_for_subscribers(pub, wait_s), "recorder never subscribed"
     for q in seqs:
@@ -176,25 +183,30 @@ def _publish_blocks(ep: str, seqs, *, wait_s: float = 20.0):
         m.counts.extend(range(64))
         pub.put(m.SerializeToString())
     s.put("rig/virtual/sensor/disk1_h", b"not protobuf at all")   # foreign: counted, skipped
-    time.sleep(0.5)
-    return s
 
 
 def test_recorder_reports_gaps_and_finishes_cleanly_on_sigterm(tmp_path):
     import signal
 
-    ep = _free_endpoint()
+    from rig import bus
+
+    s, ep = listening_session()
     out = tmp_path / "rec.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out),
                              "--set", f"bus.endpoint={ep}"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
     seqs = [*range(0, 10), *range(13, 20)]                       # 10, 11, 12 never sent
-    s = _publish_blocks(ep, seqs)
-    from rig import bus
+    _publish_blocks(s, seqs)
+    # what it received, per topic (the foreign sample too), for a replay that was cut off;
+    # asked until the last put has landed
+    expected = {"rig/virtual/sensor/disk1_v": len(seqs), "rig/virtual/sensor/disk1_h": 1}
+    answers: list[dict] = []
 
-    # what it received, per topic (the foreign sample too), for a replay that was cut off
-    (said,) = [json.loads(a) for a in bus.query_all(s, "rig/*/recorder/received", 5.0)]
-    assert said["keys"] == "rig/**" and said["id"]                # the recorder says which one it is
-    assert said["received"] == {"rig/virtual/sensor/disk1_v": len(seqs), "rig/virtual/sensor/disk1_h": 1}
+    def counted() -> bool:
+        answers[:] = [json.loads(a) for a in bus.query_all(s, "rig/*/recorder/received", 2.0)]
+        return len(answers) == 1 and answers[0]["received"] == expected
+
+    assert until(counted, 20.0), answers
+    assert answers[0]["keys"] == "rig/**" and answers[0]["id"]    # the recorder says which one it is
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     s.close()
@@ -220,18 +232,14 @@ def test_live_diagnostics_report_every_channel_at_2_hz_within_a_second(live):
 
 
 def test_rig_run_view_starts_a_viewer_that_ends_with_the_rig():
-    ep = _free_endpoint()
-    r = _rig("run", "--rpm", "3000", "--duration", "2", "--view", "--set", "sim.settle=0.2",
-             "--set", f"bus.endpoint={ep}")
+    """The rig waits for its viewer's token (subscribed) before the first block: the
+    viewer has every block of the run, 2 s of 8 channels."""
+    r = _rig("run", "--rpm", "3000", "--duration", "2", "--view", "--set", "sim.settle=0.2", "--listen",
+             "--set", f"bus.endpoint={free_endpoint()}")
     assert r.returncode == 0, r.stderr
     assert "view: web viewer at http://127.0.0.1:" in r.stderr           # no display here: web, loopback
     assert "finished: rig finished" in r.stderr and " 0 missing" in r.stderr
-
-
-def _rr_permitted() -> bool:
-    from rig.live import realtime_scheduling
-
-    return realtime_scheduling(probe=True) == ""
+    assert f"view: {8 * 50} blocks" in r.stderr, r.stderr
 
 
 def _policy(tid: int) -> int:
@@ -243,13 +251,21 @@ def _policy(tid: int) -> int:
         return -1                                  # the thread ended meanwhile
 
 
-@pytest.mark.skipif(not _rr_permitted(), reason="SCHED_RR not permitted to this user (CAP_SYS_NICE / ulimit -r)")
 def test_realtime_rig_runs_its_threads_under_sched_rr_and_its_recorder_normally(tmp_path):
+    """Run where SCHED_RR is permitted (root with CAP_SYS_NICE, as in CI, or an rtprio
+    limit): decided here, by trying, and the skip says what refused it."""
     import os
 
+    from rig.live import realtime_scheduling
+
+    if why := realtime_scheduling(probe=True):
+        if os.geteuid() == 0:                     # root refused: the container withholds it
+            why += "; as root: this container drops CAP_SYS_NICE or gives no real-time budget (cpu.rt_runtime_us)"
+        pytest.skip(why)
     out = tmp_path / "rt.mcap"
     p = subprocess.Popen([sys.executable, "-m", "rig", "run", "--realtime", "--rpm", "3000", "--duration", "4",
-                          "--record", str(out), "--set", f"bus.endpoint={_free_endpoint()}", "--set", "sim.settle=0.2"],
+                          "--record", str(out), "--listen", "--set", f"bus.endpoint={free_endpoint()}",
+                          "--set", "sim.settle=0.2"],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         err = []
