@@ -57,7 +57,8 @@ def _pairs_below_450_at_rest(model):
     return [(float(m.frequencies_hz[i]), float(m.frame_share[i])) for i in order[0::2]]
 
 
-@pytest.mark.xfail(strict=True, reason="measured: 6 rotor pairs below the stator mode (50, 79, 112, 189, 271, "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="measured: 6 rotor pairs below the stator mode (50, 79, 112, 189, 271, "
                    "279 Hz at rest), the stator mode the 7th: the elongated shaft's own bending (112, 189 Hz) "
                    "and the 1# overhang rocking on the Disk 1 span (271, 279 Hz) are modes the paper's rotor "
                    "does not have below 450 Hz; met only by an elongated shaft of 0.4 mm wall (docs/calibration.md)")

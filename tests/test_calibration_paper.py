@@ -79,7 +79,8 @@ def test_subcritical_2500_f_m_below_10_percent_at_support3():
     assert r["support3"]["ratio_f_m"] < 0.10
 
 
-@pytest.mark.xfail(strict=True, reason="measured disk1 0.12 %, disk2 0.6 %, support3 10 %, sidebands "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="measured disk1 0.12 %, disk2 0.6 %, support3 10 %, sidebands "
                    "9.8 %/6.9 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %; over the 53 points run "
                    "of bench/study_nonlinear_calibration.py (frame topology, modal mass, coupling, "
                    "housing mass, contact damping, load, film) disk2 stays 0.06–0.95 % (docs/calibration.md)")

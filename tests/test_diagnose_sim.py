@@ -86,7 +86,8 @@ def test_supercritical_the_f_m_line_stands_out_at_frame3(at_5600):
         assert w["snr_f_m_db"] > w["threshold_db"]
 
 
-@pytest.mark.xfail(strict=True, reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
                    "−7..−2 dB over the floor against an 11.5 dB threshold; at support3 the f_M band is "
                    "broadband (no line in one window, 292 Hz in the other); with a 300 N·s/m "
                    "film f_M ± f_r stand 10–13 dB out but the detector takes a 112 Hz whirl line "
@@ -134,7 +135,8 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
     assert 0.85 < ours["ratio_f_m"] / theirs["ratio_f_m"] < 1.25
 
 
-@pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
                    "support3 6 %, support3 sidebands 8 %/6 % against the paper's 2.5/19.2/101.2 % "
                    "and 52.2/59.7 %; no stator/housing/bearing value of the parameter study in docs/calibration.md "
                    "lifts disk2 above 1 %")
