@@ -4,6 +4,7 @@ import time
 
 import pytest
 
+from loopback import until
 from rig.live import Pacer
 
 
@@ -151,26 +152,32 @@ def test_blocks_come_out_in_order_computed_at_most_depth_ahead():
     from rig import bus
     from rig.live import Ahead
 
-    made = []
+    made, asked = [], [0]                     # blocks made, each with how many gets had begun
 
     def blocks():
         for k in range(20):
-            made.append(k)
+            made.append((k, asked[0]))
             yield k
+
+    def get():
+        asked[0] += 1
+        return ahead.get(stop)
 
     stop = bus.StopFlag()
     ahead = Ahead(blocks(), depth=3)
     try:
-        assert ahead.get(stop) == 0
-        time.sleep(0.3)                       # the thread fills its places and waits
-        assert made == [0, 1, 2]              # the one taken (until the next get) and two ready
-        assert ahead.get(stop) == 1
-        time.sleep(0.3)
-        assert made == [0, 1, 2, 3]
-        assert [ahead.get(stop) for _ in range(18)] == list(range(2, 20))
-        assert ahead.get(stop) is None and ahead.get(stop) is None
+        assert get() == 0
+        assert until(lambda: len(made) >= 3)  # the thread fills its places ...
+        assert [k for k, _ in made] == [0, 1, 2]   # ... and waits: the one taken (until the next get) and two ready
+        assert get() == 1
+        assert until(lambda: len(made) >= 4)
+        assert [get() for _ in range(18)] == list(range(2, 20))
+        assert get() is None and get() is None
     finally:
         ahead.close()
+    # never more than depth ahead: block k is made once k - depth + 1 places were freed, one by
+    # each get after the first (whenever the thread ran)
+    assert all(k <= 3 - 1 + max(n - 1, 0) for k, n in made), made
 
 
 def test_an_error_of_the_computing_thread_is_raised_by_the_get_of_its_block():
@@ -196,9 +203,16 @@ def test_a_stop_ends_the_computing_thread_even_with_the_queue_full():
     from rig import bus
     from rig.live import Ahead
 
+    made = []
+
+    def blocks():
+        for k in range(10**9):
+            made.append(k)
+            yield k
+
     stop = bus.StopFlag()
-    ahead = Ahead(iter(range(10**9)), depth=2)
-    time.sleep(0.1)
+    ahead = Ahead(blocks(), depth=2)
+    assert until(lambda: len(made) >= 2)      # the queue is full
     stop.set("SIGINT")
     assert ahead.get(stop) is None
     ahead.close(timeout_s=2.0)
@@ -273,8 +287,7 @@ def test_a_stop_or_a_failed_block_ends_the_live_loop_and_its_thread():
     assert summary.reason == "SIGINT" and 14 <= summary.blocks < 20
     with pytest.raises(RuntimeError, match="block 4 failed"):
         _run_timed(TimedSource(10, 0.02, fail_at=4), ahead_blocks=5)
-    time.sleep(0.2)
-    assert not [t for t in threading.enumerate() if t.name == "rig-compute"]
+    assert until(lambda: not [t for t in threading.enumerate() if t.name == "rig-compute"], 2.0)
 
 
 def test_the_link_ledger_counts_what_a_cut_and_a_stalled_link_may_have_lost():
