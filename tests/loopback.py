@@ -44,3 +44,14 @@ def until(cond: Callable[[], object], timeout_s: float = 5.0, every_s: float = 0
             return True
         time.sleep(every_s)
     return bool(cond())
+
+
+def wait_node(session, key: str, timeout_s: float = 30.0) -> None:
+    """Assert that the liveliness token ``key`` (a node up: ``rig/<id>/node/<node>``, declared
+    once its subscriptions are) appears within ``timeout_s``."""
+    seen = bus.StopFlag()
+    sub = bus.watch_liveliness(session, key, lambda k, alive: alive and seen.set(k))
+    try:
+        assert seen.wait(timeout_s), f"{key} never came up"
+    finally:
+        sub.undeclare()

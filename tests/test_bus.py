@@ -11,9 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from loopback import free_endpoint, listening_session
-from loopback import until as _until
 
+from loopback import free_endpoint, listening_session, until
 from rig import bus, wire
 from rig import wire_pb2 as pb
 
@@ -36,7 +35,7 @@ def test_a_session_told_to_listen_fails_on_a_taken_port_naming_it_and_one_told_n
             bus.open_session(endpoint=ep, listen=True)
         assert str(e.value).startswith(f"zenoh: cannot listen on {ep}: the port is taken") and "\n" not in str(e.value)
         b = bus.open_session(endpoint=ep)                     # the default joins whoever listens there
-        assert _until(lambda: b.zid() in list(a.info.peers_zid()))
+        assert until(lambda: b.zid() in list(a.info.peers_zid()))
         b.close()
     finally:
         a.close()
@@ -82,7 +81,7 @@ def test_second_node_joins_the_first_and_a_plain_subscriber_decodes(two_sessions
     assert bus.wait_for_subscribers(pub, 5.0)
     for i in range(50):
         pub.put(pb.Speed(t_ns=i, rpm=1000.0 + i, sequence=i).SerializeToString())
-    assert _until(lambda: len(got) == 50)
+    assert until(lambda: len(got) == 50)
     assert pub.congestion_control == zenoh.CongestionControl.BLOCK
     k, enc, data = got[-1]
     assert (k, enc) == (key, "application/protobuf;rig.v1.Speed")
@@ -121,7 +120,7 @@ def test_inbox_applies_back_pressure_instead_of_dropping(two_sessions):
 
     th = threading.Thread(target=burst)
     th.start()
-    assert _until(lambda: inbox.qsize() >= 8)              # the consumer is slow: the queue fills up
+    assert until(lambda: inbox.qsize() >= 8)              # the consumer is slow: the queue fills up
     assert inbox.qsize() == 8                              # and no further: the publisher waits
     seqs = []
     while len(seqs) < 300:
@@ -144,7 +143,7 @@ def test_inbox_batches_come_in_order_and_hold_the_publisher_back(two_sessions):
     th = threading.Thread(target=lambda: [pub.put(pb.SampleBlock(channel="x", sequence=i).SerializeToString())
                                           for i in range(500)])
     th.start()
-    assert _until(lambda: inbox.qsize() >= 16)
+    assert until(lambda: inbox.qsize() >= 16)
     assert inbox.qsize() == 16                              # full: the publisher waits
     seqs = []
     while len(seqs) < 500:
@@ -177,7 +176,7 @@ def test_a_dropping_inbox_never_holds_the_publisher_back_and_counts_what_it_drop
     for i in range(300):                  # nobody reads: the queue is full after 8
         pub.put(pb.SampleBlock(channel="x", sequence=i).SerializeToString())
     assert time.monotonic() - t0 < 5.0
-    assert _until(lambda: inbox.dropped == 300 - 8)
+    assert until(lambda: inbox.dropped == 300 - 8)
     got = [pb.SampleBlock.FromString(inbox.get(1.0)[2]).sequence for _ in range(8)]
     assert got == list(range(8)) and inbox.get(0.1) is None
     inbox.close()
@@ -186,14 +185,14 @@ def test_a_dropping_inbox_never_holds_the_publisher_back_and_counts_what_it_drop
 def test_meta_queryable_and_liveliness(two_sessions):
     a, b = two_sessions
     q = bus.serve(b, "rig/t/meta", lambda: b'{"rig_id": "t"}')
-    assert _until(lambda: bus.query(a, "rig/t/meta", timeout_s=0.5) is not None)
+    assert until(lambda: bus.query(a, "rig/t/meta", timeout_s=0.5) is not None)
     assert bus.query(a, "rig/t/meta") == b'{"rig_id": "t"}'
     changes = []
     w = bus.watch_liveliness(a, "rig/*/node/*", lambda k, alive: changes.append((k, alive)))
     tok = bus.token(b, "rig/t/node/rig")
-    assert _until(lambda: ("rig/t/node/rig", True) in changes)
+    assert until(lambda: ("rig/t/node/rig", True) in changes)
     tok.undeclare()
-    assert _until(lambda: ("rig/t/node/rig", False) in changes)
+    assert until(lambda: ("rig/t/node/rig", False) in changes)
     w.undeclare()
     q.undeclare()
 
@@ -224,7 +223,7 @@ def test_documented_two_host_router_setup_works_on_loopback(tmp_path):
     pub = bus.data_publisher(b, "rig/t/speed", "rig.v1.Speed")
     assert bus.wait_for_subscribers(pub, 5.0)
     pub.put(b"\x10\x01")
-    assert _until(lambda: got == [b"\x10\x01"])
+    assert until(lambda: got == [b"\x10\x01"])
     sub.undeclare()
     for s in (b, a, router):
         s.close()

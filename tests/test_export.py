@@ -5,7 +5,6 @@ recorder was killed with SIGKILL."""
 import json
 import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from loopback import listening_session, wait_node
 from replay.export import export
 from replay.reader import load_log
 from replay.recover import recover
@@ -159,24 +159,17 @@ def test_recover_of_a_finished_file_is_a_copy(tmp_path):
     assert _plain(src) == _plain(tmp_path / "b.mcap")
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def test_a_recorder_killed_with_sigkill_loses_at_most_the_last_second(tmp_path):
     from rig import bus
 
-    ep = _free_endpoint()
+    s, ep = listening_session()
     out = tmp_path / "killed.mcap"
     rec = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out),
                             "--set", f"bus.endpoint={ep}"], cwd=ROOT, stderr=subprocess.PIPE)
-    s = bus.open_session(endpoint=ep)
     try:
         pub = bus.data_publisher(s, "rig/virtual/sensor/disk1_v", "rig.v1.SampleBlock")
+        wait_node(s, "rig/any/node/recorder")
         assert bus.wait_for_subscribers(pub, 30.0)
-        time.sleep(0.3)
         cal = wire.calibration_message(CAL)
         t_end = time.monotonic() + 2.5
         sent = 0

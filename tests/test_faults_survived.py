@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from loopback import free_port, listening_session, wait_node
 from replay import recorder as rec
 from rig import bus
 from rig import wire_pb2 as pb
@@ -23,28 +24,25 @@ from rig import wire_pb2 as pb
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def test_recorder_notices_a_killed_rig_and_finishes_its_file(tmp_path):
-    ep = _free_endpoint()
+    s, ep = listening_session()
     out = tmp_path / "r.mcap"
-    recorder = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out),
-                                 "--set", f"bus.endpoint={ep}"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
-    rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
-                            "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    # wait until the rig is publishing, then kill it without a chance to say goodbye
-    t_end = time.monotonic() + 60
-    while time.monotonic() < t_end and (not out.exists() or out.stat().st_size < 200_000):
-        time.sleep(0.2)
-    rig.send_signal(signal.SIGKILL)
-    rig.wait()
-    _, err = recorder.communicate(timeout=30)
+    try:
+        recorder = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out),
+                                     "--set", f"bus.endpoint={ep}"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+        wait_node(s, "rig/any/node/recorder")
+        rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
+                                "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        # wait until the rig is publishing, then kill it without a chance to say goodbye
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and (not out.exists() or out.stat().st_size < 200_000):
+            time.sleep(0.2)
+        rig.send_signal(signal.SIGKILL)
+        rig.wait()
+        _, err = recorder.communicate(timeout=30)
+    finally:
+        s.close()
     assert recorder.returncode == 0, err
     assert "finished: publishers left the network" in err
     with open(out, "rb") as f:                              # a valid, indexed file
@@ -71,10 +69,10 @@ class _FullDisk:
 
 
 def test_a_full_disk_stops_the_recorder_cleanly_and_says_why(monkeypatch):
-    ep = _free_endpoint()
     fake = _FullDisk(room=5)
     monkeypatch.setattr(rec, "LogWriter", lambda *a, **k: fake)
-    a, b = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
+    a, ep = listening_session()
+    b = bus.open_session(endpoint=ep)
     try:
         pub = bus.data_publisher(b, "rig/virtual/speed", "rig.v1.Speed")
         stop = bus.StopFlag()
@@ -104,7 +102,7 @@ def test_recorder_killed_and_restarted_continues_into_a_new_file(tmp_path):
 
     from replay.reader import load_log
 
-    ep = _free_endpoint()
+    s, ep = listening_session()
     out = tmp_path / "r.mcap"
 
     def start():
@@ -121,7 +119,6 @@ def test_recorder_killed_and_restarted_continues_into_a_new_file(tmp_path):
             pub.put(m.SerializeToString())
             time.sleep(0.01)
 
-    s = bus.open_session(endpoint=ep)
     pub = bus.data_publisher(s, "rig/virtual/sensor/disk1_v", "rig.v1.SampleBlock")
     try:
         first = start()
@@ -151,7 +148,7 @@ def test_recorder_killed_and_restarted_continues_into_a_new_file(tmp_path):
 
 
 def test_live_diagnostics_end_when_the_rig_vanishes(tmp_path):
-    ep = _free_endpoint()
+    s, ep = listening_session()
     diag = subprocess.Popen([sys.executable, "-m", "rig", "diagnose", "--live", "--set", f"bus.endpoint={ep}"],
                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
     # a monitor yields the CPU to the rig: niced by the default 10 once it has parsed its
@@ -160,14 +157,17 @@ def test_live_diagnostics_end_when_the_rig_vanishes(tmp_path):
     while os.getpriority(os.PRIO_PROCESS, diag.pid) != want and time.monotonic() < deadline and diag.poll() is None:
         time.sleep(0.1)
     assert os.getpriority(os.PRIO_PROCESS, diag.pid) == want
-    time.sleep(1.0)                                        # its subscriptions declared
-    rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
-                            "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(8.0)
-    rig.send_signal(signal.SIGKILL)
-    rig.wait()
-    _, err = diag.communicate(timeout=30)
+    try:
+        wait_node(s, "rig/virtual/node/diag")             # its subscriptions declared
+        rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
+                                "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(8.0)
+        rig.send_signal(signal.SIGKILL)
+        rig.wait()
+        _, err = diag.communicate(timeout=30)
+    finally:
+        s.close()
     assert diag.returncode == 0, err
     assert "publishers left the network" in err and "reports" in err
 
@@ -262,7 +262,7 @@ class _Proxy:
     for a while: a link drop between one node and the router (the others keep theirs)."""
 
     def __init__(self, target_port: int):
-        self.port, self.target = int(_free_endpoint().rsplit(":", 1)[1]), target_port
+        self.port, self.target = free_port(), target_port
         self._socks: list[socket.socket] = []
         self.links, self.bytes_up = 0, 0          # links carried; bytes from the node to the router
         self._lock = threading.Lock()
@@ -322,7 +322,7 @@ def _client_cfg(path: Path, port: int) -> Path:
 
 def _local_router(tmp_path: Path) -> tuple[int, Path, Path]:
     """examples/zenoh's router and client configs on a free loopback port: (port, router, client)."""
-    port = int(_free_endpoint().rsplit(":", 1)[1])
+    port = free_port()
     router_cfg = tmp_path / "router.json5"
     router_cfg.write_text((EXAMPLES / "router.json5").read_text().replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}"))
     return port, router_cfg, _client_cfg(tmp_path / "client.json5", port)

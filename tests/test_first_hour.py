@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from loopback import free_endpoint, listening_session
 from rig.cli import main
-from test_bus import _free_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -181,9 +181,9 @@ def test_the_first_call_says_it_compiles_and_its_speed_leaves_the_compile_out(ou
 # ---------------------------------------------------------------- one rig id, one publisher
 
 def test_a_second_rig_run_with_the_same_id_is_refused_naming_rig_id(tmp_path):
-    ep = _free_endpoint()
+    ep = free_endpoint()
     rig = [sys.executable, "-m", "rig", "run", "--set", f"bus.endpoint={ep}", "--ramp", "1000:1500"]
-    first = subprocess.Popen([*rig, "--duration", "8", "--record", str(tmp_path / "one.mcap")], cwd=ROOT,
+    first = subprocess.Popen([*rig, "--duration", "8", "--record", str(tmp_path / "one.mcap"), "--listen"], cwd=ROOT,
                              stderr=subprocess.PIPE, text=True)
     try:
         import time
@@ -206,8 +206,7 @@ def test_a_second_rig_run_with_the_same_id_is_refused_naming_rig_id(tmp_path):
 def test_of_two_publishers_started_together_exactly_one_keeps_the_id():
     from rig import bus
 
-    ep = _free_endpoint()
-    a = bus.open_session(endpoint=ep)
+    a, ep = listening_session()
     b = bus.open_session(endpoint=ep)
     try:
         ca, cb = bus.Claim(a, "twin"), bus.Claim(b, "twin")
@@ -240,11 +239,11 @@ def test_the_recorder_keeps_one_source_per_topic_and_sums_up_its_gaps(tmp_path):
     from rig import bus
     from rig import wire_pb2 as pb
 
-    ep = _free_endpoint()
+    s1, ep = listening_session()
     out = tmp_path / "rec.mcap"
     rec = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out), "--set", f"bus.endpoint={ep}"],
                            cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    s1, s2 = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
+    s2 = bus.open_session(endpoint=ep)
     try:
         key = "rig/virtual/sensor/disk1_v"
         p1 = bus.data_publisher(s1, key, "rig.v1.SampleBlock")
@@ -357,11 +356,11 @@ def test_ctrl_c_exits_130_as_an_interrupted_command_does(node, tmp_path):
     import signal
     import time
 
-    ep = _free_endpoint()
+    ep = free_endpoint()
     argv = {"record": ["record", "--out", str(tmp_path / "r.mcap")],
             "run": ["run", "--rpm", "3000", "--duration", "60"]}[node]
     ready = {"record": "record: rig/**", "run": "rig 'virtual'"}[node]
-    p = subprocess.Popen([sys.executable, "-m", "rig", *argv, "--set", f"bus.endpoint={ep}"], cwd=ROOT,
+    p = subprocess.Popen([sys.executable, "-m", "rig", *argv, "--listen", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = []

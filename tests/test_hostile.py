@@ -28,6 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
 
+from loopback import free_port, listening_session, until, wait_node
 from replay.mcapfile import MAGIC, MAX_CHUNK_BYTES
 from replay.mcapwriter import _record
 from rig import wire
@@ -445,14 +446,6 @@ def test_live_diagnostics_survive_any_valid_message(drawn):
     assert len(a.ch) <= MAX_CHANNELS
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
     """Each new rig id made the recorder ask its meta on its main loop, 2 s per query that a
     queryable takes and never answers: 20 fake ids held the recording (and, by
@@ -464,8 +457,8 @@ def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
     from replay.recorder import record
     from rig import bus
 
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    rec_session, pub_session = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
+    rec_session, ep = listening_session()
+    pub_session = bus.open_session(endpoint=ep)
     stop = bus.StopFlag()
     out = tmp_path / "r.mcap"
     done = {}
@@ -474,7 +467,7 @@ def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
     silent = pub_session.declare_queryable("rig/*/meta", held.append)
     t.start()
     try:
-        time.sleep(1.0)
+        wait_node(pub_session, "rig/any/node/recorder")
         for i in range(20):
             bus.put(pub_session, f"rig/fake{i}/speed", b"")      # bare puts: no schema, skipped either way
             pub = bus.data_publisher(pub_session, f"rig/fake{i}/speed", "rig.v1.Speed")
@@ -501,19 +494,17 @@ def test_the_recorder_is_not_stalled_by_rig_ids_nobody_answers_for(tmp_path):
 
 
 def test_inbox_bounds_what_waits_by_bytes(tmp_path):
-    import time
-
     from rig import bus
 
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    a, b = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
+    a, ep = listening_session()
+    b = bus.open_session(endpoint=ep)
     try:
         inbox = bus.Inbox(a, "rig/**", maxsize=10_000, drop_when_full=True, max_bytes=1 << 20)
         pub = bus.data_publisher(b, "rig/v/sensor/frame3_v", "rig.v1.SampleBlock")
         bus.wait_for_subscribers(pub, 5.0)
         for _ in range(40):
             pub.put(bytes(100_000))
-        time.sleep(1.0)
+        assert until(lambda: inbox.dropped + inbox.qsize() == 40)      # every one arrived: held or dropped
         assert inbox.queued_bytes <= (1 << 20) + 100_000 and inbox.dropped >= 40 - 11, (inbox.queued_bytes,
                                                                                        inbox.dropped)
         got = inbox.get_batch(0.1, 1000)
@@ -530,8 +521,8 @@ def test_a_session_takes_no_message_heavier_than_its_bound():
     from rig import bus
 
     assert bus._base_config().get_json("transport/link/rx/max_message_size") == str(bus.MAX_MESSAGE_BYTES)
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    a, b = bus.open_session(endpoint=ep), bus.open_session(endpoint=ep)
+    a, ep = listening_session()
+    b = bus.open_session(endpoint=ep)
     try:
         got = []
         sub = a.declare_subscriber("rig/**", lambda s: got.append(len(s.payload.to_bytes())))
@@ -654,7 +645,7 @@ def test_an_endpoint_beyond_loopback_only_from_the_command_line_and_said(tmp_pat
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "listens beyond this machine" in err and "--set bus.endpoint" in err
     # the command line may, and the session says so
-    port = _free_port()
+    port = free_port()
     s = bus.open_session(endpoint=f"tcp/0.0.0.0:{port}")
     s.close()
     assert f"listening beyond this machine on tcp/0.0.0.0:{port}" in capsys.readouterr().err
@@ -770,7 +761,7 @@ def test_replay_of_a_hostile_log_publishes_what_it_holds_and_refuses_the_lie(tmp
     speed = rec(Schema(id=2, name="rig.v1.Speed", encoding="protobuf", data=wire.file_descriptor_set(pb.Speed)))
     junk_speed = mcap(tmp_path / "speed.mcap", chunk(speed + channel(3, "rig/v/speed", 2)
                                                      + message(b"\xff\xff\xff", cid=3) + good_records(2)))
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     results = run_capped([["replay", str(f), "--max", "--wait-subscribers", "0", "--set", f"bus.endpoint={ep}"]
                           for f in (bomb, junk_speed)], cap=VIEW_CAP_BYTES)
     assert refused_cleanly(results[0]) and "corrupt" in results[0]["stderr"], _why(results[:1])

@@ -11,12 +11,12 @@ import sys
 import time
 from pathlib import Path
 
-import jitter
 import numpy as np
 import pytest
-from loopback import free_endpoint, listening_session, until
 from mcap.reader import make_reader
 
+import jitter
+from loopback import free_endpoint, listening_session, until, wait_node
 from rig import bus, wire
 from rig import wire_pb2 as pb
 from rig.cli import main
@@ -47,15 +47,6 @@ def _recorder(out: Path, ep: str, *extra):
                             stderr=subprocess.PIPE, text=True)
 
 
-def _wait_node(session, key, timeout=30.0):
-    seen = bus.StopFlag()
-    sub = bus.watch_liveliness(session, key, lambda k, alive: alive and seen.set(k))
-    try:
-        assert seen.wait(timeout), f"{key} never came up"
-    finally:
-        sub.undeclare()
-
-
 def _record_replay(tmp_path, src, *replay_args, record_args=(), name="rec.mcap"):
     """On the test's own bus, start a recorder, replay ``src`` into it, return (recorded
     files, replay, recorder stderr)."""
@@ -63,7 +54,7 @@ def _record_replay(tmp_path, src, *replay_args, record_args=(), name="rec.mcap")
     out = tmp_path / name
     try:
         rec = _recorder(out, ep, *record_args)
-        _wait_node(s, "rig/any/node/recorder")                # the recorder subscribes first
+        wait_node(s, "rig/any/node/recorder")                # the recorder subscribes first
         r = _rig("replay", *map(str, src), "--set", f"bus.endpoint={ep}", *replay_args)
         _, err = rec.communicate(timeout=60)
     finally:
@@ -184,7 +175,7 @@ def test_a_recorder_given_a_replay_with_a_hole_counts_only_what_precedes_it_and_
     rec = _recorder(out, ep)
     pubs = {}
     try:
-        _wait_node(s, "rig/any/node/recorder")
+        wait_node(s, "rig/any/node/recorder")
         for m in msgs:
             pubs.setdefault(m.topic, bus.data_publisher(s, m.topic, m.schema))
         assert all(bus.wait_for_subscribers(p, 10.0) for p in pubs.values())
@@ -378,7 +369,7 @@ def test_topics_filter_and_loop(log, tmp_path):
     out = tmp_path / "loop.mcap"
     rec = _recorder(out, ep)
     try:
-        _wait_node(s, "rig/any/node/recorder")
+        wait_node(s, "rig/any/node/recorder")
         statuses = []
         sub = s.declare_subscriber("rig/virtual/status",
                                    lambda smp: statuses.append(pb.RigStatus.FromString(smp.payload.to_bytes())))
@@ -428,7 +419,7 @@ def test_pause_step_resume_over_the_control_key(log, tmp_path):
                            "rig/virtual/sensor/**", "--set", f"bus.endpoint={ep}"],
                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_node(s, "rig/virtual/node/replay")
+        wait_node(s, "rig/virtual/node/replay")
         assert until(lambda: _paused(statuses), 30.0)
         assert inbox.get(0.5) is None                                  # paused: nothing
         for _ in range(3):
@@ -478,7 +469,7 @@ def test_keyboard_on_a_terminal(log, tmp_path):
                           cwd=ROOT, stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True, preexec_fn=controlling_tty)
     try:
-        _wait_node(s, "rig/virtual/node/replay")
+        wait_node(s, "rig/virtual/node/replay")
         assert until(lambda: _paused(statuses), 30.0)        # its terminal in cbreak mode, read from now on
         os.write(master, b"ss")
         got = [inbox.get(5.0) for _ in range(2)]

@@ -339,7 +339,8 @@ def test_acl_only_the_rig_publishes_sensor_data(tmp_path, sessions):
         time.sleep(0.1)
     for p in pubs.values():
         p.undeclare()
-    time.sleep(0.3)   # the last puts have landed
+    window = {b"rig-w%d" % k for k in range(i)}
+    _until(lambda: all(window <= set(col.payloads()) for col in (at_rec, at_viewer)))   # the last puts landed
 
     def senders(col: Collector, me: str) -> set[str]:
         return {p.split(b"-")[0].decode() for k, p in col.items
@@ -349,17 +350,21 @@ def test_acl_only_the_rig_publishes_sensor_data(tmp_path, sessions):
     assert senders(at_rec, "recorder") == {"rig"}, at_rec.items[-8:]
     assert senders(at_viewer, "viewer") == {"rig"}, at_viewer.items[-8:]
     assert senders(at_rig, "rig") == set(), at_rig.items[-8:]
-    window = {b"rig-w%d" % k for k in range(i)}
     for col in (at_rec, at_viewer):   # every one of the rig's puts in the window arrived
         assert window <= set(col.payloads()), sorted(window - set(col.payloads()))[:5]
 
     # the meta queryable: only the rig's answer comes back, a forged one is not even routed
     q_rig = bus.serve(rig, "rig/x/meta", lambda: b'{"rig_id": "x"}')
     q_fake = bus.serve(viewer, "rig/x/meta", lambda: b'{"rig_id": "forged"}')
-    time.sleep(0.3)
-    replies = [r.ok.payload.to_bytes() for r in
-               rec.get("rig/x/meta", consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
-               if r.ok is not None]
+    replies: list[bytes] = []
+
+    def answered() -> bool:                   # asked until the rig's queryable is known to the router
+        replies[:] = [r.ok.payload.to_bytes() for r in
+                      rec.get("rig/x/meta", consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
+                      if r.ok is not None]
+        return bool(replies)
+
+    _until(answered)
     assert replies == [b'{"rig_id": "x"}'], replies
     q_fake.undeclare()
     q_rig.undeclare()
@@ -583,7 +588,7 @@ def test_default_session_listens_on_loopback_only_and_does_not_scout():
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     before = _my_sockets()
-    first = bus.open_session(endpoint=ep)      # listens on ep
+    first = bus.open_session(endpoint=ep, listen=True)      # listens on ep
     second = bus.open_session(endpoint=ep)     # joins it, listening on 127.0.0.1:<any>
     try:
         assert _until(lambda: len(first.info.peers_zid()) == 1)

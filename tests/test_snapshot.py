@@ -3,7 +3,6 @@ triggered by a put on rig/<id>/control/snapshot or a diagnostic alarm."""
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from loopback import listening_session, wait_node
 from replay.snapshot import SNAPSHOT_META, SnapshotRecorder, alarm_reason, snapshot_name
 from rig import wire
 
@@ -88,26 +88,19 @@ def test_diag_alarm_hook():
         SnapshotRecorder("x.mcap", before_s=0, after_s=0)
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def test_record_snapshot_only_on_the_trigger_key_and_a_diag_alarm(tmp_path):
     from rig import bus
     from rig import wire_pb2 as pb
 
-    ep = _free_endpoint()
+    s, ep = listening_session()
     out = tmp_path / "cms.mcap"
     rec = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out), "--snapshot-before", "1",
                             "--snapshot-after", "0.5", "--snapshot-only", "--set", f"bus.endpoint={ep}"],
                            cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    s = bus.open_session(endpoint=ep)
     try:
         pub = bus.data_publisher(s, "rig/virtual/sensor/frame3_v", "rig.v1.SampleBlock")
+        wait_node(s, "rig/any/node/recorder")                   # its trigger subscriptions too
         assert bus.wait_for_subscribers(pub, 30.0)
-        time.sleep(0.5)
         t_trig = {}
         t_start = time.monotonic()
         for k in range(125):                                     # 5 s at 25 blocks/s

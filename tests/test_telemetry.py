@@ -10,14 +10,14 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-import jitter
 import numpy as np
 import pytest
 import zenoh
-from loopback import free_endpoint, listening_session, until
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+import jitter
+from loopback import free_endpoint, listening_session, until
 from rig import wire
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,6 +8,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -195,20 +196,27 @@ def test_the_campbell_diagram_is_computed_in_a_child_process_and_cached(log, tmp
 def test_live_rig_on_loopback_with_reports(tmp_path):
     import zenoh
 
-    port = _free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+    # a plain zenoh peer holds the bus (another port when the one picked was taken meanwhile)
+    for _ in range(5):
+        ep = f"tcp/127.0.0.1:{_free_port()}"
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("listen/endpoints", json.dumps([ep]))
+        try:
+            z = zenoh.open(conf)
+            break
+        except zenoh.ZError:
+            continue
     rrd = tmp_path / "live.rrd"
+    up = threading.Event()
+    watch = z.liveliness().declare_subscriber("rig/virtual/node/viewer", lambda smp: up.set(), history=True)
     view = subprocess.Popen([sys.executable, "-m", "rig", "view", "--save", str(rrd), "--exit-when-finished",
                              "--duration", "120", "--set", f"bus.endpoint={ep}"], cwd=ROOT, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([ep]))
-    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    z = zenoh.open(conf)
     try:
+        assert up.wait(60.0), "rig view never came up"           # subscribed before the rig starts
+        watch.undeclare()
         rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "5600", "--duration", "4",
                                 "--set", f"bus.endpoint={ep}"], cwd=ROOT, env=ENV,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
