@@ -60,7 +60,7 @@ def test_listen_on_a_taken_port_is_one_line_naming_the_endpoint_and_exit_2(argv,
     try:
         argv = [x.format(tmp=tmp_path, log=log) for x in argv]
         r = subprocess.run([sys.executable, "-m", "rig", *argv, "--listen", "--set", f"bus.endpoint={ep}"],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     finally:
         a.close()
     assert r.returncode == 2, r.stderr
