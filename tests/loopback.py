@@ -7,6 +7,7 @@ joining another zenoh network."""
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from collections.abc import Callable
@@ -32,6 +33,24 @@ def listening_session(tries: int = 5):
         try:
             return bus.open_session(endpoint=ep, listen=True), ep
         except bus.BusError as e:
+            err = e
+    raise err
+
+
+def plain_listening_peer(tries: int = 5):
+    """(a plain zenoh peer session, not ``rig.bus``'s: an outside listener, listening on a
+    free loopback port, its endpoint). Another port when the one picked was taken meanwhile."""
+    import zenoh
+
+    for _ in range(tries):
+        ep = free_endpoint()
+        c = zenoh.Config()
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("listen/endpoints", json.dumps([ep]))
+        try:
+            return zenoh.open(c), ep
+        except zenoh.ZError as e:
             err = e
     raise err
 

@@ -16,12 +16,22 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from loopback import free_port, listening_session, wait_node
+from loopback import free_port, listening_session, until, wait_node
 from replay import recorder as rec
 from rig import bus
 from rig import wire_pb2 as pb
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rig_killed_once(ep: str, cond, timeout_s: float = 60.0) -> None:
+    """A rig run on ``ep``, killed without a chance to say goodbye once ``cond()`` holds."""
+    rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
+                            "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    until(cond, timeout_s, every_s=0.1)
+    rig.send_signal(signal.SIGKILL)
+    rig.wait()
 
 
 def test_recorder_notices_a_killed_rig_and_finishes_its_file(tmp_path):
@@ -31,15 +41,7 @@ def test_recorder_notices_a_killed_rig_and_finishes_its_file(tmp_path):
         recorder = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out),
                                      "--set", f"bus.endpoint={ep}"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
         wait_node(s, "rig/any/node/recorder")
-        rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
-                                "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        # wait until the rig is publishing, then kill it without a chance to say goodbye
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end and (not out.exists() or out.stat().st_size < 200_000):
-            time.sleep(0.2)
-        rig.send_signal(signal.SIGKILL)
-        rig.wait()
+        _rig_killed_once(ep, lambda: out.exists() and out.stat().st_size >= 200_000)   # it publishes
         _, err = recorder.communicate(timeout=30)
     finally:
         s.close()
@@ -159,12 +161,8 @@ def test_live_diagnostics_end_when_the_rig_vanishes(tmp_path):
     assert os.getpriority(os.PRIO_PROCESS, diag.pid) == want
     try:
         wait_node(s, "rig/virtual/node/diag")             # its subscriptions declared
-        rig = subprocess.Popen([sys.executable, "-m", "rig", "run", "--rpm", "3000", "--duration", "60",
-                                "--set", "sim.settle=0.2", "--set", f"bus.endpoint={ep}"], cwd=ROOT,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(8.0)
-        rig.send_signal(signal.SIGKILL)
-        rig.wait()
+        t_end = time.monotonic() + 8.0
+        _rig_killed_once(ep, lambda: time.monotonic() >= t_end)
         _, err = diag.communicate(timeout=30)
     finally:
         s.close()

@@ -12,12 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import zenoh
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 import jitter
-from loopback import free_endpoint, listening_session, until
+from loopback import free_endpoint, listening_session, plain_listening_peer, until
 from rig import wire
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,18 +55,8 @@ def offline(tmp_path_factory):
 def live(tmp_path_factory):
     p = tmp_path_factory.mktemp("live") / "live.mcap"
     # an outside listener: a plain zenoh subscriber, decoding by the encoding's schema name;
-    # it listens (another port when the one picked was taken meanwhile), the nodes join it
-    for _ in range(5):
-        ep = free_endpoint()
-        c = zenoh.Config()
-        c.insert_json5("mode", '"peer"')
-        c.insert_json5("scouting/multicast/enabled", "false")
-        c.insert_json5("listen/endpoints", json.dumps([ep]))
-        try:
-            session = zenoh.open(c)
-            break
-        except zenoh.ZError:
-            continue
+    # it holds the bus, the nodes join it
+    session, ep = plain_listening_peer()
     seen = defaultdict(list)
     with session as s:
         sub = s.declare_subscriber("rig/**", lambda smp: seen[str(smp.key_expr)].append(

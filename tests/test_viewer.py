@@ -20,6 +20,7 @@ pytest.importorskip("rerun")
 import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
+from loopback import plain_listening_peer  # noqa: E402
 from rig import viewer, wire  # noqa: E402
 from rig.config import load_config  # noqa: E402
 
@@ -196,18 +197,7 @@ def test_the_campbell_diagram_is_computed_in_a_child_process_and_cached(log, tmp
 def test_live_rig_on_loopback_with_reports(tmp_path):
     import zenoh
 
-    # a plain zenoh peer holds the bus (another port when the one picked was taken meanwhile)
-    for _ in range(5):
-        ep = f"tcp/127.0.0.1:{_free_port()}"
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("listen/endpoints", json.dumps([ep]))
-        try:
-            z = zenoh.open(conf)
-            break
-        except zenoh.ZError:
-            continue
+    z, ep = plain_listening_peer()           # a plain zenoh peer holds the bus
     rrd = tmp_path / "live.rrd"
     up = threading.Event()
     watch = z.liveliness().declare_subscriber("rig/virtual/node/viewer", lambda smp: up.set(), history=True)
