@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy import fft as sfft
-from scipy.special import gammaln
+from scipy.special import gammainccinv, gammaln
 
 from . import dsp
 
@@ -61,7 +61,6 @@ class DetectParams:
     window: str = "hann"
     floor_bins: int = 128          # bins per noise-floor block
     tol_bins: float = 1.0          # a line this close (bins) to a locked line is that line
-    hint_hz: float = 3.0           # half-width of the search around a tracked f_M
     dynamic_range_db: float = 100.0  # floor no lower than this below the largest line
 
     def __post_init__(self):
@@ -78,7 +77,7 @@ class DetectParams:
             raise ValueError(f"locked_orders must be > 0 (got {self.locked_orders})")
         if self.floor_bins < 16:
             raise ValueError(f"floor_bins must be >= 16 (got {self.floor_bins})")
-        for name in ("tol_bins", "hint_hz", "dynamic_range_db"):
+        for name in ("tol_bins", "dynamic_range_db"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0 (got {getattr(self, name)})")
 
@@ -128,6 +127,21 @@ class _Frame:
         self.zones = (orders * self.fr_lo - half, orders * self.fr_hi + half)
 
         self._memo: dict = {}
+
+    @functools.cached_property
+    def freqs(self) -> np.ndarray:
+        return np.arange(len(self.amp)) * self.df
+
+    @functools.cached_property
+    def locked_mask(self) -> np.ndarray:
+        """Bins inside a speed-locked zone."""
+        return _in_zones(self.freqs, self.zones)
+
+    def slow(self, f_hz):
+        """Does a fixed line at f_hz move less than 2 bins against the orders in this window?
+        Then it is as sharp in the order domain as a speed-locked line there, and the two
+        cannot be told apart within the window."""
+        return np.asarray(f_hz) * (self.fr_hi - self.fr_lo) < 2.0 * self.df * self.fr
 
     @functools.cached_property
     def e_half_bin(self) -> np.ndarray:
@@ -240,7 +254,12 @@ def _leakage(fr: _Frame, i: int, span: int = 40) -> bool:
     kernel itself inside its main lobe, the sidelobe envelope 1/(π·δ·(δ² − 1)) beyond; a
     candidate less than twice what the neighbours can leak there is not a line. (Derived
     for the default Hann window; conservative for windows with lower sidelobes.)"""
-    lo, hi = max(i - span, 1), min(i + span + 1, len(fr.amp) - 1)
+    return leakage(fr.amp, i, span)
+
+
+def leakage(amp: np.ndarray, i: int, span: int = 40) -> bool:
+    """:func:`_leakage` on an amplitude spectrum (e.g. the root of an averaged power one)."""
+    lo, hi = max(i - span, 1), min(i + span + 1, len(amp) - 1)
     d = np.abs(np.arange(lo, hi) - i).astype(float)
     far = d >= 2.0
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -248,7 +267,7 @@ def _leakage(fr: _Frame, i: int, span: int = 40) -> bool:
                        np.abs(np.sinc(d) / np.where(d == 1.0, 1.0, 1.0 - d * d)))
     env[d == 1.0] = 0.5
     env[d == 0.0] = 0.0
-    return bool(np.max(fr.amp[lo:hi] * env) * 2.0 > fr.amp[i])
+    return bool(np.max(amp[lo:hi] * env) * 2.0 > amp[i])
 
 
 def local_maxima(amp: np.ndarray) -> np.ndarray:
@@ -282,18 +301,20 @@ def _tracked(fr: _Frame, f0_hz: float, k: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) * fr.df, np.abs(v) * (2.0 / fr.sw)
 
 
-def _line_near(fr: _Frame, f_hz: float, k: int = 0) -> tuple[float, float, float]:
-    """The line at f_hz + k·f_r (k = 0: fixed): frequency, amplitude, SNR (power/floor).
-    Steady window: the largest of the 3 bins round it, kernel-refined; during a ramp the
-    window is tracked along f_hz + k·f_r(t) (5 points half a bin apart)."""
-    f_c = f_hz + k * fr.fr
+def _path(fr: _Frame, f0_hz: float, k: int = 0) -> tuple[float, float, float, float]:
+    """The line on the path f0 + k·f_r(t) (k = 0: fixed at f0): frequency (at the window's
+    mean speed), amplitude and SNR (power/floor) of the best point round it, and the SNR
+    exactly on the path (what an average over windows adds up). A path that moves less than
+    a bin in the window: the 3 FFT bins round it, kernel-refined; else the window
+    demodulated along it (5 points half a bin apart): speed-compensated."""
+    f_c = f0_hz + k * fr.fr
     if abs(k) * (fr.fr_hi - fr.fr_lo) <= fr.df:
-        f_out, a_out, _ = _fft_line(fr, f_c)
-    else:
-        offs, v = _tracked(fr, f_hz, k)
-        f_out, a_out = f_c + offs[np.argmax(v)], float(v.max())
-    floor = float(np.interp(f_out / fr.df, np.arange(len(fr.floor)), fr.floor))
-    return float(f_out), a_out, a_out * a_out / floor
+        f_out, a_out, snr = _fft_line(fr, f_c)
+        return f_out, a_out, snr, float(fr.snr[int(round(f_c / fr.df))])
+    offs, v = _tracked(fr, f0_hz, k)
+    i = int(np.argmax(v))
+    floor = float(np.interp(f_c / fr.df, np.arange(len(fr.floor)), fr.floor))
+    return float(f_c + offs[i]), float(v[i]), float(v[i] ** 2 / floor), float(v[2] ** 2 / floor)
 
 
 def _fft_line(fr: _Frame, f_hz: float) -> tuple[float, float, float]:
@@ -307,27 +328,103 @@ def _fft_line(fr: _Frame, f_hz: float) -> tuple[float, float, float]:
     return fr._memo[key]
 
 
-def _recentre(fr: _Frame, f_m: float, a_m: float, s_m: float, k_max: int, t_line: float,
-              band: tuple[float, float]):
-    """The family f_M + k·f_r: its largest fixed-frequency member is the carrier f_M (a
-    sideband found first when it is the larger). Compared in the frequency spectrum, where
-    during a ramp only the carrier is sharp."""
-    best = (f_m, a_m, s_m)
-    for k in range(-k_max, k_max + 1):
-        f_k = f_m + k * fr.fr
-        if k == 0 or not (max(3 * fr.df, band[0]) < f_k < min(0.5 * fr.fs - 3 * fr.df, band[1])):
+def _locked_at(fr: _Frame, f_hz: float) -> bool:
+    """A fixed line at f_hz inside a speed-locked zone, in a window too steady to tell the
+    two apart (:meth:`_Frame.slow`)."""
+    return bool(fr.slow(f_hz)) and _on_zone(f_hz, fr.zones)
+
+
+def _path_locked(fr: _Frame, f0_hz: float, k: int) -> bool:
+    """Does the path f0 + k·f_r(t) start or end on a speed-locked zone in this window?"""
+    return _on_zone(f0_hz + k * fr.fr_lo, fr.zones) or _on_zone(f0_hz + k * fr.fr_hi, fr.zones)
+
+
+def _band(fr: _Frame, p: DetectParams) -> tuple[float, float]:
+    lo, hi = p.band_hz
+    return lo, 0.45 * fr.fs if hi is None else min(hi, 0.5 * fr.fs)
+
+
+def _search_mask(fr: _Frame, band: tuple[float, float]) -> np.ndarray:
+    """Bins where a line is searched: in ``band``, off the end bins and off the
+    speed-locked zones where the window cannot tell a line from the order (there, a peak
+    that sweeps 2 bins or more is judged by the order domain instead: :func:`_order_sharper`)."""
+    f = fr.freqs
+    sel = (f >= band[0]) & (f <= band[1]) & ~(fr.locked_mask & fr.slow(f))
+    sel[:3] = False
+    sel[-3:] = False
+    return sel
+
+
+def _lines(fr: _Frame, band: tuple[float, float], t_snr: float, max_n: int) -> list[tuple[float, float, float]]:
+    """The window's candidate lines, strongest first (frequency kernel-refined, amplitude,
+    SNR): local maxima over ``t_snr`` times the floor in the searched bins, not window
+    leakage of a stronger neighbour, not sharper in the order domain (lines that follow
+    speed)."""
+    sel = _search_mask(fr, band)
+    snr = fr.snr
+    cand = np.nonzero(sel & local_maxima(fr.amp) & (snr > t_snr))[0]
+    cand = cand[np.argsort(snr[cand])[::-1]][: 4 * max_n]
+    if cand.size == 0:
+        return []
+    delta, amps = dsp._refine(fr.amp, cand, fr.window, len(fr.xw), len(fr.xw))
+    out = []
+    for i, d, a in zip(cand, delta, amps):
+        f_c = float((i + d) * fr.df)
+        if _locked_at(fr, f_c) or _leakage(fr, int(i)) or _order_sharper(fr, f_c, float(a)):
             continue
-        f, a, snr = _fft_line(fr, f_k)
-        if a > best[1] and snr > t_line and not _on_zone(f, fr.zones):
-            best = (f, a, snr)
-    return best
+        out.append((f_c, float(a), float(snr[i])))
+        if len(out) == max_n:
+            break
+    return out
+
+
+def carrier(members: dict[int, float], partners: dict[int, int]) -> int:
+    """The carrier of a family of lines f0 + j·f_r (``members``: j → amplitude): the member
+    whose ± f_r partners both exist (``partners``: j → how many of them were found); a
+    sideband has one at most, unless f0 ± 2·f_r stand out as well: then the middle one (the
+    most members on both sides), then the larger. Where no member has both: the largest of
+    those with a partner, else the largest."""
+    def side(j: int, step: int) -> int:
+        n = 0
+        while j + (n + 1) * step in members:
+            n += 1
+        return n
+
+    both = [j for j in members if partners.get(j, 0) >= 2]
+    if both:
+        return max(both, key=lambda j: (min(side(j, -1), side(j, 1)), members[j]))
+    return max(members, key=lambda j: (partners.get(j, 0) > 0, members[j]))
+
+
+def _partner(fr: _Frame, f_hz: float, k: int, t_sb: float) -> bool:
+    f_c = f_hz + k * fr.fr
+    if not 3 * fr.df < f_c < 0.5 * fr.fs - 3 * fr.df:
+        return False
+    return _path(fr, f_hz, k)[2] > t_sb and not _path_locked(fr, f_hz, k)
+
+
+def _carrier_of(fr: _Frame, f0: float, a0: float, s0: float, k_max: int, t_sb: float,
+                band: tuple[float, float]) -> tuple[float, float, float]:
+    """The carrier of the family f0 + j·f_r (:func:`carrier`); members are the fixed lines
+    at f0 + j·f_r over ``t_sb``, partners are looked for along f ± f_r(t)."""
+    lo, hi = max(3 * fr.df, band[0]), min(0.5 * fr.fs - 3 * fr.df, band[1])
+    members = {0: (f0, a0, s0)}
+    for j in range(-k_max, k_max + 1):
+        f_j = f0 + j * fr.fr
+        if j == 0 or not lo < f_j < hi:
+            continue
+        f, a, snr = _fft_line(fr, f_j)
+        if snr > t_sb and not _locked_at(fr, f):
+            members[j] = (f, a, snr)
+    partners = {j: sum(_partner(fr, m[0], k, t_sb) for k in (-1, 1)) for j, m in members.items()}
+    return members[carrier({j: m[1] for j, m in members.items()}, partners)]
 
 
 def _order_sharper(fr: _Frame, f_hz: float, amp_hz: float) -> bool:
     """During a ramp: is the line at f_hz larger in the order spectrum (the window resampled
     at equal shaft angles) than in the frequency spectrum? Then it follows speed.
     Inconclusive (False) when it sweeps less than 2 bins in the window."""
-    if f_hz * (fr.fr_hi - fr.fr_lo) / fr.fr < 2.0 * fr.df:
+    if fr.slow(f_hz):
         return False
     orders, amp = fr.order_spectrum
     sel = np.nonzero((orders >= f_hz / fr.fr_hi - 2 * orders[1]) & (orders <= f_hz / fr.fr_lo + 2 * orders[1]))[0]
@@ -366,6 +463,21 @@ def threshold(m: int, pfa: float, floor_bins: int, enbw_bins: float = 1.5) -> fl
     return float(np.interp(-target, -logp, t))
 
 
+@functools.lru_cache(maxsize=256)
+def threshold_mean(k: int, m: float, pfa: float, floor_bins: int, enbw_bins: float = 1.5) -> float:
+    """Power ratio T over the floor that the mean of k windows' SNRs at one frequency
+    exceeds, for one of m such tests, with probability pfa: for a floor known exactly k
+    times the mean is Gamma(k, 1) (each window's noise bin is Exp(1), independent from
+    window to window); the floor's scatter is taken in as :func:`threshold` does for one
+    window with a block k times as large (the k floors average). k = 1 is :func:`threshold`."""
+    if k <= 1:
+        return threshold(int(min(m, 1e300)), pfa, floor_bins, enbw_bins)
+    q = min(pfa / max(m, 1.0), 0.5)
+    gamma_t = float(gammainccinv(k, q)) / k
+    exact = -math.log(q)
+    return gamma_t * threshold(1, q, floor_bins * k, enbw_bins) / exact
+
+
 @functools.lru_cache(maxsize=16)
 def _logp_table(b: int) -> tuple[np.ndarray, np.ndarray]:
     """log P(bin > T·floor) for T on a grid (decreasing in T): the product in closed form,
@@ -383,12 +495,11 @@ def _sidebands(fr: _Frame, f_m: float, ks, amp_1x: float) -> list[dict]:
         f_c = f_m + k * fr.fr
         if not (3 * fr.df < f_c < 0.5 * fr.fs - 3 * fr.df):
             continue
-        f, a, snr = _line_near(fr, f_m, k)
-        ends = np.array([f_m + k * fr.fr_lo, f_m + k * fr.fr_hi])
+        f, a, snr, _ = _path(fr, f_m, k)
         out.append({"k": int(k), "freq_hz": f, "amplitude": a,
                     "ratio_to_1x": a / amp_1x if amp_1x > 0 else None,
                     "snr_db": 10.0 * math.log10(max(snr, 1e-30)),
-                    "on_locked_line": _on_zone(ends[0], fr.zones) or _on_zone(ends[1], fr.zones)})
+                    "on_locked_line": _path_locked(fr, f_m, k)})
     return out
 
 
@@ -396,79 +507,59 @@ def _significant(sb: dict, t_sb: float) -> bool:
     return (not sb["on_locked_line"]) and sb["snr_db"] > 10.0 * math.log10(t_sb)
 
 
-def analyse_window(x, fs: float, f_r, *, angle_rad=None, f_m_hint: float | None = None,
-                   params: DetectParams = DetectParams()) -> dict:
-    """Analyse one window of one channel: 1X and 2X vectors, the strongest line not locked
-    to speed (f_M) in ``params.band_hz`` (or within ``params.hint_hz`` of ``f_m_hint``, a
-    tracked f_M), its sidebands f_M ± k·f_r and the decision.
+def prepare(x, fs: float, f_r, *, angle_rad=None, params: DetectParams = DetectParams()) -> _Frame:
+    """One window made ready for the functions below that take it (spectrum, floor, speed,
+    shaft-angle phasors): arguments as :func:`analyse_window`."""
+    return _Frame(x, fs, f_r, angle_rad, params)
+
+
+def _base(fr: _Frame) -> dict:
+    """Speed and the 1X, 2X vectors of a window."""
+    c1, c2 = _vectors(fr)
+    return {"rpm": 60.0 * fr.fr, "f_r_hz": fr.fr,
+            "amp_1x": abs(c1), "phase_1x_deg": float(np.degrees(-np.angle(c1)) % 360.0),
+            "amp_2x": abs(c2), "phase_2x_deg": float(np.degrees(-np.angle(c2)) % 360.0)}
+
+
+def analyse_window(x, fs: float, f_r, *, angle_rad=None, params: DetectParams = DetectParams()) -> dict:
+    """Analyse one window of one channel on its own: 1X and 2X vectors, the strongest line
+    not locked to speed in ``params.band_hz`` that has an f_M ± f_r partner (else the
+    strongest), the carrier of its family (:func:`carrier`: never one of its sidebands),
+    its sidebands f_M ± k·f_r and the decision.
 
     x: samples (any unit); fs: Hz; f_r: shaft frequency in Hz, a number or one per sample
     (ramps); angle_rad: shaft angle per sample (keyphasor), else integrated from f_r (the
     phase is then relative to the window start). Returns a JSON-ready dict: ``rpm``,
     ``f_r_hz``, ``amp_1x`` (peak), ``phase_1x_deg`` (lag), ``amp_2x``, ``phase_2x_deg``,
     ``f_m_hz`` (None when no line stands above the threshold), ``amp_f_m``, ``ratio_f_m``,
-    ``snr_f_m_db``, ``sidebands`` [{k, freq_hz, amplitude, ratio_to_1x, snr_db}],
-    ``detected`` (f_M and a k = ±1 sideband over their thresholds), ``ambiguous``
-    (f_m_hint on a speed-locked line: no decision), ``threshold_db``,
-    ``threshold_sideband_db``.
+    ``snr_f_m_db``, ``sidebands`` [{k, freq_hz, amplitude, ratio_to_1x, snr_db,
+    on_locked_line}], ``detected`` (f_M and a k = ±1 sideband over their thresholds),
+    ``threshold_db``, ``threshold_sideband_db``. A run's f_M is decided over all its
+    windows instead (rig.lines); this is the one-window detector (rig.detectors).
     """
-    p = params
-    return _analyse(_Frame(x, fs, f_r, angle_rad, p), f_m_hint, p)
+    return _analyse(_Frame(x, fs, f_r, angle_rad, params), params)
 
 
-def _analyse(fr: _Frame, f_m_hint: float | None, p: DetectParams) -> dict:
-    n_bins = len(fr.amp)
-    f = np.arange(n_bins) * fr.df
-    c1, c2 = _vectors(fr)
-    amp_1x = abs(c1)
+def _analyse(fr: _Frame, p: DetectParams) -> dict:
+    out = _base(fr)
+    amp_1x = out["amp_1x"]
     enbw = dsp.enbw_bins(p.window, len(fr.xw))
     t_sb = threshold(3, p.pfa_sideband, p.floor_bins, enbw)
-    out = {"rpm": 60.0 * fr.fr, "f_r_hz": fr.fr,
-           "amp_1x": amp_1x, "phase_1x_deg": float(np.degrees(-np.angle(c1)) % 360.0),
-           "amp_2x": abs(c2), "phase_2x_deg": float(np.degrees(-np.angle(c2)) % 360.0),
-           "f_m_hz": None, "amp_f_m": None, "ratio_f_m": None, "snr_f_m_db": None,
-           "sidebands": [], "detected": False, "ambiguous": False,
-           "threshold_db": None, "threshold_sideband_db": 10.0 * math.log10(t_sb)}
-    locked = _in_zones(f, fr.zones)
-    if f_m_hint is not None:
-        if _on_zone(float(f_m_hint), fr.zones):
-            out["ambiguous"] = True
-            return out
-        band = (f_m_hint - p.hint_hz, f_m_hint + p.hint_hz)
-    else:
-        lo, hi = p.band_hz
-        band = (lo, 0.45 * fr.fs if hi is None else min(hi, 0.5 * fr.fs))
-    sel = (f >= band[0]) & (f <= band[1])
-    sel &= ~locked
-    sel[:3] = False
-    sel[-3:] = False
-    m = int(sel.sum())
+    out.update({"f_m_hz": None, "amp_f_m": None, "ratio_f_m": None, "snr_f_m_db": None,
+                "sidebands": [], "detected": False,
+                "threshold_db": None, "threshold_sideband_db": 10.0 * math.log10(t_sb)})
+    band = _band(fr, p)
+    m = int(_search_mask(fr, band).sum())
     if m == 0:
         return out
     t_line = threshold(m, p.pfa, p.floor_bins, enbw)
     out["threshold_db"] = 10.0 * math.log10(t_line)
-    snr = fr.snr
-    peak = local_maxima(fr.amp)
-    cand = np.nonzero(sel & peak & (snr > t_line))[0]
-    cand = cand[np.argsort(snr[cand])[::-1]][:5]
-    if cand.size == 0:
+    cands = _lines(fr, band, t_line, 5)
+    if not cands:
         return out
-    delta, amps = dsp._refine(fr.amp, cand, p.window, len(fr.xw), len(fr.xw))
-    first = chosen = None
-    for i, d, a in zip(cand, delta, amps):
-        f_c = (i + d) * fr.df
-        if _on_zone(f_c, fr.zones) or _leakage(fr, int(i)) or _order_sharper(fr, f_c, a):
-            continue
-        sb = _sidebands(fr, f_c, (-1, 1), amp_1x)
-        hit = any(_significant(s, t_sb) for s in sb)
-        first = first or (f_c, a, snr[i])
-        if hit:
-            chosen = (f_c, a, snr[i])
-            break
-    chosen = chosen or first
-    if chosen is None:
-        return out
-    f_m, a_m, s_m = _recentre(fr, *chosen, p.k_max, t_line, band)
+    chosen = next((c for c in cands
+                   if any(_significant(s, t_sb) for s in _sidebands(fr, c[0], (-1, 1), amp_1x))), cands[0])
+    f_m, a_m, s_m = _carrier_of(fr, *chosen, p.k_max, t_sb, band)
     ks = [k for j in range(1, p.k_max + 1) for k in (-j, j)]
     sbs = _sidebands(fr, f_m, ks, amp_1x)
     out.update({"f_m_hz": float(f_m), "amp_f_m": float(a_m),
@@ -476,15 +567,6 @@ def _analyse(fr: _Frame, f_m_hint: float | None, p: DetectParams) -> dict:
                 "snr_f_m_db": 10.0 * math.log10(s_m), "sidebands": sbs,
                 "detected": any(abs(s["k"]) == 1 and _significant(s, t_sb) for s in sbs)})
     return out
-
-
-def on_locked_line(f_hz: float, fs: float, n: int, f_r_lo: float, f_r_hi: float,
-                   params: DetectParams = DetectParams()) -> bool:
-    """Would a line at f_hz sit on a speed-locked zone of an n-sample window whose shaft
-    frequency runs from f_r_lo to f_r_hi (Hz)? (The ambiguity test, without the window.)"""
-    orders = _locked(params.locked_orders, params.locked_combinations, int(0.5 * fs / f_r_lo) + 2)
-    half = params.tol_bins * fs / n
-    return _on_zone(f_hz, (orders * f_r_lo - half, orders * f_r_hi + half))
 
 
 def line_ratios(x, fs: float, f_r, f_m_hz: float, *, angle_rad=None,
@@ -495,7 +577,7 @@ def line_ratios(x, fs: float, f_r, f_m_hz: float, *, angle_rad=None,
     ``snr_f_m_db``, ``sidebands`` as in :func:`analyse_window`."""
     fr = _Frame(x, fs, f_r, angle_rad, params)
     amp_1x = abs(_vectors(fr)[0])
-    f, a, snr = _line_near(fr, float(f_m_hz), 0)
+    f, a, snr, _ = _path(fr, float(f_m_hz), 0)
     ks = [k for j in range(1, params.k_max + 1) for k in (-j, j)]
     return {"amp_1x": amp_1x, "f_m_hz": f, "amp_f_m": a,
             "ratio_f_m": a / amp_1x if amp_1x > 0 else None,
@@ -503,57 +585,56 @@ def line_ratios(x, fs: float, f_r, f_m_hz: float, *, angle_rad=None,
             "sidebands": _sidebands(fr, float(f_m_hz), ks, amp_1x)}
 
 
-# ---------------------------------------------------------------- across windows
+# ---------------------------------------------------------------- what the run-level analysis takes
 
-def track_f_m(windows: list[dict], *, span: int = 5) -> list[float | None]:
-    """The tracked f_M of each window: the median f_M of the detected windows within
-    ±``span`` windows (None where there is none). Input: results of analyse_window in
-    time order."""
-    f = np.array([w["f_m_hz"] if w.get("detected") else np.nan for w in windows], float)
-    out: list[float | None] = []
-    for i in range(len(f)):
-        v = f[max(0, i - span): i + span + 1]
-        v = v[np.isfinite(v)]
-        out.append(float(np.median(v)) if v.size else None)
+def window_lines(fr: _Frame, p: DetectParams, *, max_lines: int = 16) -> dict:
+    """A window's part of the run-level identification (rig.lines): speed, 1X/2X, and its
+    candidate lines (:func:`_lines`) over the threshold that one noise bin of the band
+    exceeds per window (:func:`threshold` at pfa = 1): ``lines`` an (n, 3) array of
+    frequency (Hz), amplitude and SNR (power/floor), strongest first."""
+    out = _base(fr)
+    band = _band(fr, p)
+    sel = _search_mask(fr, band)
+    t = threshold(max(int(sel.sum()), 1), 1.0, p.floor_bins, dsp.enbw_bins(p.window, len(fr.xw)))
+    lines = _lines(fr, band, t, max_lines) if sel.any() else []
+    out.update(f_r_lo=fr.fr_lo, f_r_hi=fr.fr_hi, df_hz=fr.df, bins_searched=int(sel.sum()),
+               enbw_bins=dsp.enbw_bins(p.window, len(fr.xw)), lines=np.array(lines, float).reshape(-1, 3))
     return out
 
 
-def follows_speed(f_m_hz, f_r_hz) -> bool | None:
-    """Across windows of different speed: does the line follow speed? True when its order
-    f/f_r scatters less (in Hz at the median speed) than its frequency does; None when the
-    speeds span less than 10 % (then a fixed line and an order look alike)."""
-    f_m = np.asarray(f_m_hz, float)
-    f_r = np.asarray(f_r_hz, float)
-    if f_m.size < 3 or f_r.max() < 1.1 * f_r.min():
-        return None
-    mad = lambda v: float(np.median(np.abs(v - np.median(v))))  # noqa: E731
-    return mad(f_m / f_r) * float(np.median(f_r)) < mad(f_m)
+def measure_at(fr: _Frame, f0_hz: float, k_max: int) -> dict:
+    """Raw measurements for the decision at a given f0 (rig.lines.decide): the line at f0
+    and on the paths f0 + k·f_r(t), |k| ≤ k_max, each (frequency, amplitude, SNR, SNR on
+    the path) (:func:`_path`), and whether the bin at f0 could be window leakage of a
+    stronger neighbour (``leak``)."""
+    out = {"line": _path(fr, f0_hz, 0), "leak": _leakage(fr, int(round(f0_hz / fr.df))), "sb": {}}
+    for k in (k for j in range(1, k_max + 1) for k in (-j, j)):
+        if 3 * fr.df < f0_hz + k * fr.fr < 0.5 * fr.fs - 3 * fr.df:
+            out["sb"][k] = _path(fr, f0_hz, k)
+    return out
 
 
-def learn_locked_orders(windows: list[dict], df_hz: float, *, min_windows: int = 5
-                        ) -> tuple[float, ...]:
-    """Speed-locked orders a run-up reveals: detected lines whose order f/f_r stays within
-    a bin (at their speed) over windows spanning ≥ 10 % of speed, while their frequency
-    moves: no frequency (±2 bins) holds half of them. (An unknown bearing's roller pass,
-    say: in steady state it looks like a fixed line, in a ramp it tracks speed.) Returns
-    the orders, strongest cluster first."""
-    det = [w for w in windows if w.get("detected") and w.get("f_m_hz")]
-    if len(det) < min_windows:
-        return ()
-    f = np.array([w["f_m_hz"] for w in det])
-    r = np.array([w["f_r_hz"] for w in det])
-    o = f / r
-    free = np.ones(len(o), bool)
+def active_orders(fr: _Frame, orders: np.ndarray, t_snr: float) -> np.ndarray:
+    """The speed-locked orders (of ``orders``) that stand out in this window: their line
+    over ``t_snr`` times the floor, read in the order spectrum (the window resampled at
+    equal shaft angles: a speed-locked line is sharp there however fast the speed sweeps)
+    when the window's sweep moves some order by 2 bins or more, else in the FFT bins at
+    o·f_r. Used to tell whether a speed-locked line that crosses f_M can be the line seen."""
+    o = orders[(orders * fr.fr_lo > 3 * fr.df) & (orders * fr.fr_hi < 0.5 * fr.fs - 3 * fr.df)]
+    if o.size == 0:
+        return o
+    floor = np.interp(o * fr.fr / fr.df, np.arange(len(fr.floor)), fr.floor)
+    swept = o * (fr.fr_hi - fr.fr_lo) >= 2.0 * fr.df
     out = []
-    for _ in range(3):
-        near = (np.abs(o[:, None] - o[None, :]) * r[None, :] <= df_hz) & free[None, :] & free[:, None]
-        c = int(np.argmax(near.sum(axis=1)))
-        m = near[c]
-        if m.sum() < min_windows:
-            break
-        free &= ~m
-        fm = f[m]
-        same_f = (np.abs(fm[:, None] - fm[None, :]) <= 2 * df_hz).sum(axis=1).max()
-        if r[m].max() >= 1.1 * r[m].min() and 2 * same_f < m.sum():
-            out.append(float(np.median(o[m])))
-    return tuple(out)
+    for sel, (amp, idx) in ((~swept, (fr.amp, o * fr.fr / fr.df)),
+                            (swept, (fr.order_spectrum[1], o / fr.order_spectrum[0][1]) if swept.any() else (None, None))):
+        if not sel.any():
+            continue
+        i = np.clip(np.rint(idx[sel]).astype(int), 1, len(amp) - 2)
+        three = np.stack([amp[i - 1], amp[i], amp[i + 1]])
+        a = three.max(axis=0).astype(float)
+        top = i - 1 + three.argmax(axis=0)
+        hit = np.nonzero(a * a > t_snr * floor[sel])[0]
+        # a skirt of a stronger line (leakage) is not the order's own line
+        out += [o[sel][h] for h in hit if not leakage(amp, int(top[h]))]
+    return np.sort(np.array(out, float))

@@ -2,8 +2,11 @@
 
 ``LiveAnalyzer`` is pure (messages in, reports out, no bus): it keeps the last window of
 each channel in engineering units, the speed readings and the keyphasor pulses, and every
-``hop_s`` of data it runs :func:`rig.detect.analyse_window` on each channel's latest window,
-tracking f_M from one window to the next. ``run_diag_live`` is the node loop on zenoh.
+``hop_s`` of data it adds each channel's latest window to the run-level identification of
+rig.lines (``RunLines``, the same as `rig diagnose` runs offline, over the last
+``history_s``) and reports that window's decision at the run's f_M so far: the rule of
+``rig.lines.decide``, with the neighbouring windows before it only. ``rig.nodes.diagnose_live``
+is the node loop on zenoh.
 """
 
 from __future__ import annotations
@@ -11,14 +14,16 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import wire
+from . import detect, dsp, wire
 from . import wire_pb2 as pb
-from .detect import DetectParams, analyse_window
+from .detect import DetectParams
+from .diagnose import run_orders
 from .dsp import shaft_angle
+from .lines import RunLines, SteadyAverage
 
 
 @dataclass
@@ -30,8 +35,8 @@ class _Channel:
     buf: deque = field(default_factory=deque)
     n_held: int = 0
     next_due_ns: int | None = None
-    f_m_track: float | None = None
     sequence: int = 0
+    average: SteadyAverage | None = None
 
 
 # The alarm a channel's terminal line reports, latched over its windows' decisions as
@@ -69,20 +74,25 @@ MAX_BLOCK = 1 << 20        # samples per block
 
 
 class LiveAnalyzer:
-    """Windows of ``window_s`` every ``hop_s`` per channel; f_M tracked across windows."""
+    """Windows of ``window_s`` every ``hop_s`` per channel, decided at the run's f_M as
+    identified over the last ``history_s`` of all channels."""
 
     def __init__(self, *, window_s: float = 1.0, hop_s: float = 0.5,
                  params: DetectParams = DetectParams(), rig_id: str = wire.DEFAULT_RIG_ID,
-                 channels: list[str] | None = None, clock_ns=time.time_ns):
+                 channels: list[str] | None = None, clock_ns=time.time_ns, history_s: float = 120.0):
         if not (window_s > 0 and hop_s > 0):
             raise ValueError("window and hop must be > 0 s")
         self.window_s, self.hop_s, self.params, self.rig_id = window_s, hop_s, params, rig_id
+        self.history_s = history_s
         self.clock_ns = clock_ns
         self.channels = set(channels) if channels else None
         self.ch: dict[str, _Channel] = {}
         self.speed: deque = deque(maxlen=4096)          # (t_ns, rpm)
         self.pulses: deque = deque(maxlen=4096)         # ns
         self.skipped = 0
+        self.run = RunLines(params, independence=min(1.0, hop_s / window_s))
+        self.t0_ns: int | None = None                   # the run's time origin
+        self._verdict: tuple[float, dict] | None = None  # (t_end s, verdict) of the last hop
 
     def feed(self, key: str, schema: str | None, data: bytes) -> list[pb.DiagReport]:
         """Take one bus message; return the reports that became due (maybe none)."""
@@ -121,8 +131,8 @@ class LiveAnalyzer:
             # the detector's window kernel costs ~1 s once per length: pay it while the
             # first window fills, not when its report is due
             try:
-                analyse_window(np.random.default_rng(0).standard_normal(c.n_win), c.fs, 10.0,
-                               params=self.params)
+                detect.window_lines(detect.prepare(np.random.default_rng(0).standard_normal(c.n_win),
+                                                   c.fs, 10.0, params=self.params), self.params)
             except ValueError:
                 pass
         end_held = c.t0_ns + int(round(c.n_held * 1e9 / c.fs))
@@ -163,22 +173,15 @@ class LiveAnalyzer:
         if len(pulses) >= 3 and pulses[0] <= t_start_ns and pulses[-1] >= t_end_ns:
             angle = shaft_angle((pulses - t_start_ns) / 1e9, (t_ns - t_start_ns) / 1e9)
         try:
-            r = analyse_window(x, c.fs, rpm / 60.0, angle_rad=angle, f_m_hint=c.f_m_track,
-                               params=self.params)
-            if r["f_m_hz"] is None and c.f_m_track is not None and not r["ambiguous"]:
-                # the tracked line is gone (or moved): search the whole band again
-                r = analyse_window(x, c.fs, rpm / 60.0, angle_rad=angle, params=self.params)
+            r = self._window(name, c, x, rpm / 60.0, angle, t_start_ns, t_end_ns)
         except ValueError:          # a window the detector cannot take (too short, ...)
             self.skipped += 1
             return None
-        if not r["ambiguous"]:
-            c.f_m_track = r["f_m_hz"] if r["detected"] else None
         rep = pb.DiagReport(channel=name, t_start_ns=t_start_ns, t_end_ns=t_end_ns, rpm=r["rpm"],
                             f_r_hz=r["f_r_hz"], unit=c.unit, amp_1x=r["amp_1x"],
                             phase_1x_deg=r["phase_1x_deg"], has_f_m=r["f_m_hz"] is not None,
                             detected=bool(r["detected"]), ambiguous=bool(r["ambiguous"]),
-                            sequence=c.sequence)
-        c.sequence += 1
+                            sequence=r["sequence"])
         if r["f_m_hz"] is not None:
             rep.f_m_hz, rep.amp_f_m = r["f_m_hz"], r["amp_f_m"]
             rep.snr_f_m_db = r["snr_f_m_db"] if r["snr_f_m_db"] is not None else math.nan
@@ -187,6 +190,38 @@ class LiveAnalyzer:
                                   ratio_to_1x=s["ratio_to_1x"] or 0.0, snr_db=s["snr_db"])
         rep.latency_s = (self.clock_ns() - t_end_ns) / 1e9
         return rep
+
+    def _window(self, name: str, c: _Channel, x, f_r, angle, t_start_ns: int, t_end_ns: int) -> dict:
+        """Add the window to the run (both passes), return its result at the run's f_M."""
+        if self.t0_ns is None:
+            self.t0_ns = t_start_ns
+        run = self.run
+        learned = run.learned() if run.ch else ()
+        p = replace(self.params, locked_orders=tuple(self.params.locked_orders) + learned)
+        fr = detect.prepare(x, c.fs, f_r, angle_rad=angle, params=p)
+        w = detect.window_lines(fr, p)
+        t_end = (t_end_ns - self.t0_ns) / 1e9
+        w.update(t_start=(t_start_ns - self.t0_ns) / 1e9, t_end=t_end)
+        j = c.sequence
+        c.sequence += 1
+        run.add_window(name, j, w)
+        if c.average is None:
+            c.average = SteadyAverage(p, max(1, int(self.history_s / self.hop_s)))
+        got = c.average.add(j, fr)
+        if got:
+            run.add_average(name, got)
+        if self._verdict is None or self._verdict[0] != t_end:
+            run.forget_before(t_end - self.history_s)
+        named = () if self._verdict is None or self._verdict[1]["f0_hz"] is None else (self._verdict[1]["f0_hz"],)
+        carriers = run.carriers(keep=named)
+        orders = run_orders(p, c.fs, fr.fr_lo)
+        t_act = detect.threshold(3, p.pfa_sideband, p.floor_bins, dsp.enbw_bins(p.window, len(x)))
+        run.add_measurements(name, j, {f0: detect.measure_at(fr, f0, p.k_max) for f0 in carriers},
+                             detect.active_orders(fr, orders, t_act))
+        if self._verdict is None or self._verdict[0] != t_end:
+            self._verdict = (t_end, run.verdict(look_ahead=False))
+        f0 = self._verdict[1]["f0_hz"]
+        return {**run.window_result(name, j, f0 if f0 in carriers else None, look_ahead=False), "sequence": j}
 
     def topic(self, channel: str) -> str:
         return wire.topic(self.rig_id, "diag", channel)

@@ -8,6 +8,7 @@ Layers: :func:`load_channels` (files → arrays; the only place that knows file 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -21,9 +22,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import dsp
-from .detect import (DetectParams, analyse_window, follows_speed, learn_locked_orders, line_ratios,
-                     on_locked_line, track_f_m)
+from . import detect, dsp
+from .detect import DetectParams, line_ratios
+from .lines import RunLines, SteadyAverage
 
 RESERVED = {"fs", "t", "time", "rpm", "keyphasor"}
 
@@ -93,7 +94,8 @@ def _load_mcap(p: Path, channels):
     t = t0 + np.arange(n) / fs
     rpm = log.rpm_at(t)
     kp = log.keyphasor_s - t0 if len(log.keyphasor_s) else None
-    meta = {"source": "mcap", "samples_bridged": bridged,
+    model = log.meta.get("model") if isinstance(log.meta.get("model"), dict) else {}
+    meta = {"source": "mcap", "samples_bridged": bridged, "model_frame_mode_hz": model.get("frame_mode_hz"),
             "missing_blocks": {k: c.missing_blocks for k, c in log.channels.items() if c.missing_blocks},
             "units": {k: c.unit for k, c in log.channels.items()}}
     return chans, fs, rpm, kp, meta
@@ -219,96 +221,168 @@ def speed_and_angle(n: int, fs: float, rpm, keyphasor_s) -> tuple[np.ndarray, np
 
 
 class ChannelAnalysis(NamedTuple):
-    """The windows of one channel (analyse_window results in time order, with ``t_start``,
-    ``t_end`` (s) and ``tracked``) and the speed-locked orders the run revealed."""
+    """One channel analysed on its own (:func:`analyse_channel`): its windows in time order
+    (each at the f_M found: ``rig.lines.RunLines.window_result``), the speed-locked orders
+    the run revealed, its line families and the run-level verdict (``f_m`` as in
+    ``doc["f_m"]`` of :func:`diagnose_arrays`)."""
     windows: list[dict]
     learned_orders: tuple[float, ...]
+    families: list[dict]
+    f_m: dict
+
+
+def window_spans(n: int, fs: float, window_s: float, f_r, *, min_f_r_hz: float = 1.0) -> list[tuple[int, int]]:
+    """Consecutive windows of ``window_s`` (no overlap) as sample ranges, leaving out those
+    where the shaft turns slower than ``min_f_r_hz``."""
+    m = int(round(window_s * fs))
+    if m < 64 or m > n:
+        raise ValueError(f"window_s={window_s} s must span 64 samples to the whole record ({n / fs:g} s)")
+    f_r = np.asarray(f_r)
+    return [(i, i + m) for i in range(0, n - m + 1, m) if f_r[i: i + m].min() >= min_f_r_hz]
+
+
+def _pass1(x, fs: float, f_r, angle, spans, params: DetectParams) -> tuple[list[dict], list[dict]]:
+    """Each window's lines (rig.detect.window_lines) and the lines of its steady stretches
+    (rig.lines.SteadyAverage)."""
+    avg = SteadyAverage(params, len(spans))
+    out, averaged = [], []
+    for j, (i0, i1) in enumerate(spans):
+        fr = detect.prepare(x[i0:i1], fs, f_r[i0:i1], angle_rad=angle[i0:i1], params=params)
+        w = detect.window_lines(fr, params)
+        w.update(t_start=i0 / fs, t_end=i1 / fs)
+        out.append(w)
+        averaged += avg.add(j, fr)
+    return out, averaged + avg.close()
+
+
+def _pass2(x, fs: float, f_r, angle, spans, params: DetectParams, carriers, orders) -> list[tuple[dict, np.ndarray]]:
+    """Each window measured at the carriers (rig.detect.measure_at) and the speed-locked
+    orders present in it (rig.detect.active_orders)."""
+    out = []
+    t_act = None
+    for i0, i1 in spans:
+        fr = detect.prepare(x[i0:i1], fs, f_r[i0:i1], angle_rad=angle[i0:i1], params=params)
+        if t_act is None:
+            t_act = detect.threshold(3, params.pfa_sideband, params.floor_bins,
+                                     dsp.enbw_bins(params.window, i1 - i0))
+        out.append(({f0: detect.measure_at(fr, f0, params.k_max) for f0 in carriers},
+                    detect.active_orders(fr, orders, t_act)))
+    return out
+
+
+def run_orders(params: DetectParams, fs: float, f_r_min: float) -> np.ndarray:
+    """The speed-locked orders whose lines can fall below fs/2 at shaft frequency f_r_min:
+    the integers and the families of ``params.locked_orders``."""
+    return detect._locked(tuple(params.locked_orders), params.locked_combinations, int(0.5 * fs / f_r_min) + 2)
+
+
+def analyse_run(chans: dict, fs: float, f_r, angle, *, window_s: float = 1.0,
+                params: DetectParams = DetectParams(), f_m_hz: float | None = None, workers: int = 1,
+                min_f_r_hz: float = 1.0) -> dict:
+    """The run-level analysis of channels on one clock (rig.lines): pass 1 finds each
+    window's lines and tracks them, pass 2 measures every window at the fixed lines found,
+    then the run's f_M is named. Returns {``windows``: {channel: [window_result]},
+    ``families``: {channel: [...]}, ``summary``: {channel: {...}}, ``f_m``: the verdict,
+    ``learned_orders``}. Channels run in ``workers`` forked processes."""
+    n = len(next(iter(chans.values())))
+    spans = window_spans(n, fs, window_s, f_r, min_f_r_hz=min_f_r_hz)
+    if not spans:
+        raise ValueError(f"no {window_s:g} s window where the shaft turns at {min_f_r_hz:g} Hz or more")
+    names = list(chans)
+    _SHARED.update(chans=chans, fs=fs, f_r=f_r, angle=angle, spans=spans)
+    try:
+        with _mapper(workers, len(names), window_s * fs, params) as run_map:
+            first = dict(run_map(_job1, [(name, params) for name in names]))
+            run = RunLines(params)
+            for name in names:
+                ws, averaged = first[name]
+                for j, w in enumerate(ws):
+                    run.add_window(name, j, w)
+                run.add_average(name, averaged)
+            learned = run.learned()
+            p2 = replace(params, locked_orders=tuple(params.locked_orders) + learned)
+            carriers = run.carriers(extra=(float(f_m_hz),) if f_m_hz is not None else ())
+            f_r_min = min(float(np.min(f_r[i0:i1])) for i0, i1 in spans)
+            orders = run_orders(p2, fs, f_r_min)
+            second = dict(run_map(_job2, [(name, p2, carriers, orders) for name in names]))
+    finally:
+        _SHARED.clear()
+    for name in names:
+        for j, (meas, act) in enumerate(second[name]):
+            run.add_measurements(name, j, meas, act)
+    v = run.verdict(f_m_hz=f_m_hz)
+    f0 = v["f0_hz"]
+    families = {name: run.families(name, v) for name in names}
+    windows = {name: [run.window_result(name, j, f0) for j in range(len(spans))] for name in names}
+    summary = {name: {**run.summary(name, v, windows[name]), "learned_locked_orders": list(learned)}
+               for name in names}
+    return {"windows": windows, "families": families, "summary": summary, "f_m": v, "learned_orders": learned}
+
+
+_SHARED: dict = {}     # the arrays a forked worker reads (set by analyse_run)
+
+
+def _job1(args) -> tuple[str, tuple]:
+    name, params = args
+    g = _SHARED
+    return name, _pass1(g["chans"][name], g["fs"], g["f_r"], g["angle"], g["spans"], params)
+
+
+def _job2(args) -> tuple[str, list]:
+    name, params, carriers, orders = args
+    g = _SHARED
+    return name, _pass2(g["chans"][name], g["fs"], g["f_r"], g["angle"], g["spans"], params, carriers, orders)
+
+
+@contextlib.contextmanager
+def _mapper(workers: int, jobs: int, n_win: float, params: DetectParams):
+    """map() over the channels: in ``workers`` forked processes (they share the arrays
+    copy-on-write), or in this one."""
+    workers = min(workers, jobs, os.cpu_count() or 1)
+    if workers > 1 and "fork" in mp.get_all_start_methods():
+        nw = int(round(n_win))
+        dsp._kernel(params.window, nw, nw)          # computed once, inherited by the workers
+        with mp.get_context("fork").Pool(workers) as pool:
+            yield lambda fn, items: pool.map(fn, items, chunksize=1)
+    else:
+        yield lambda fn, items: list(map(fn, items))
 
 
 def analyse_channel(x, fs: float, f_r, angle_rad, *, window_s: float = 1.0,
-                    params: DetectParams = DetectParams(), min_f_r_hz: float = 1.0) -> ChannelAnalysis:
-    """analyse_window over consecutive windows of ``window_s`` seconds (no overlap), then:
-    lines that kept their order while the speed changed are speed-locked (learned orders,
-    e.g. an unknown bearing's roller pass): their windows are analysed again with those
-    orders locked; then f_M is tracked (median of the detected f_M within ±5 windows) and
-    the undecided windows are searched again round the track (lower threshold) or flagged
-    ``ambiguous`` where the track sits on a speed-locked line. Windows where the shaft
-    turns slower than ``min_f_r_hz`` are left out."""
-    n = int(round(window_s * fs))
-    if n < 64 or n > len(x):
-        raise ValueError(f"window_s={window_s} s must span 64 samples to the whole record "
-                         f"({len(x) / fs:g} s)")
-    f_r = np.asarray(f_r)
-    spans = [(i, i + n) for i in range(0, len(x) - n + 1, n) if f_r[i: i + n].min() >= min_f_r_hz]
+                    params: DetectParams = DetectParams(), min_f_r_hz: float = 1.0,
+                    f_m_hz: float | None = None) -> ChannelAnalysis:
+    """One channel's run on its own (:func:`analyse_run` with that channel alone)."""
+    r = analyse_run({"x": x}, fs, f_r, angle_rad, window_s=window_s, params=params, f_m_hz=f_m_hz,
+                    workers=1, min_f_r_hz=min_f_r_hz)
+    return ChannelAnalysis(r["windows"]["x"], r["learned_orders"], r["families"]["x"], _f_m_doc(r["f_m"]))
 
-    def run(i0, i1, hint=None):
-        r = analyse_window(x[i0:i1], fs, f_r[i0:i1], angle_rad=angle_rad[i0:i1], f_m_hint=hint,
-                           params=params)
-        r.update(t_start=i0 / fs, t_end=i1 / fs, tracked=hint is not None)
-        return r
 
-    out = [run(i0, i1) for i0, i1 in spans]
-    learned = learn_locked_orders(out, fs / n)
-    if learned:
-        params = replace(params, locked_orders=params.locked_orders + learned)
-        for j, (i0, i1) in enumerate(spans):
-            w = out[j]
-            if w["detected"] and on_locked_line(w["f_m_hz"], fs, n, float(f_r[i0:i1].min()),
-                                                float(f_r[i0:i1].max()), params):
-                out[j] = run(i0, i1)
-    for j, hint in enumerate(track_f_m(out)):
-        if hint is None or out[j]["detected"]:
+def _f_m_doc(v: dict, model_hz: float | None = None) -> dict:
+    """The verdict as the JSON's ``f_m``: ``f_m_hz``, ``kind`` (stator line, steady line,
+    given), ``provisional``, ``steady_run``, and the model's frame mode beside it."""
+    return {"f_m_hz": v["f_m_hz"], "kind": v["kind"], "provisional": v["provisional"],
+            "steady_run": v["steady_run"], "model_frame_mode_hz": model_hz}
+
+
+def run_families(families: dict[str, list[dict]], df_hz: float) -> list[dict]:
+    """The channels' families merged: same kind and frequency (within 2 bins), strongest
+    first; each with the ``channels`` that show it."""
+    rows = sorted(((name, e) for name, es in families.items() for e in es), key=lambda ne: ne[1]["f_hz"])
+    out: list[dict] = []
+    for name, e in rows:
+        same = next((o for o in out if o["kind"] == e["kind"] and abs(o["f_hz"] - e["f_hz"]) <= 2 * df_hz
+                     and (o["role"] == e["role"])), None)
+        if same is None:
+            out.append({k: e[k] for k in ("kind", "f_hz", "rpm_range", "windows", "snr_db", "relation", "role",
+                                          "slope_hz_per_hz")} | {"channels": [name]})
             continue
-        i0, i1 = spans[j]
-        if on_locked_line(hint, fs, n, float(f_r[i0:i1].min()), float(f_r[i0:i1].max()), params):
-            out[j] = _ambiguous(out[j])
-        else:
-            r = run(i0, i1, hint)
-            if r["detected"]:
-                out[j] = r
-    return ChannelAnalysis(out, learned)
-
-
-def _ambiguous(r: dict) -> dict:
-    """A window whose tracked f_M sits on a speed-locked line: no decision."""
-    return {**r, "f_m_hz": None, "amp_f_m": None, "ratio_f_m": None, "snr_f_m_db": None,
-            "sidebands": [], "detected": False, "ambiguous": True, "tracked": True,
-            "threshold_db": None}
-
-
-def summarise(windows: list[dict], tol_hz: float = 3.0) -> dict:
-    """Per channel: f_M found or not, where, how steady. Found: detected (f_M and a ±1
-    sideband) in at least two windows (one if there is only one) at one frequency
-    (within ``tol_hz`` of their median), and not a line that follows speed."""
-    det = [w for w in windows if w["detected"]]
-    lines = [w["f_m_hz"] for w in windows if w["f_m_hz"] is not None and not w["detected"]]
-    s = {"windows": len(windows), "windows_detected": len(det), "windows_line_only": len(lines),
-         "windows_ambiguous": sum(1 for w in windows if w["ambiguous"]),
-         "f_m_found": False, "f_m_hz": None, "f_m_hz_range": None, "rpm_range": None,
-         "follows_speed": None, "line_only_hz": float(np.median(lines)) if lines else None}
-    if det:
-        f = np.array([w["f_m_hz"] for w in det])
-        r = np.array([w["rpm"] for w in det])
-        s["follows_speed"] = follows_speed(f, r / 60.0)
-        f0 = float(np.median(f))
-        same = np.abs(f - f0) <= tol_hz
-        found = same.sum() >= min(2, len(windows)) and s["follows_speed"] is not True
-        s.update(f_m_found=bool(found), f_m_hz=f0, f_m_hz_range=[float(f.min()), float(f.max())],
-                 rpm_range=[float(r.min()), float(r.max())])
-    return s
-
-
-def reference_f_m(summary: dict[str, dict]) -> float | None:
-    """The rig's f_M: the f_M of the channels where it was found, weighted by their
-    detected windows; None if it was found nowhere."""
-    found = [(s["f_m_hz"], s["windows_detected"]) for s in summary.values() if s["f_m_found"]]
-    if not found:
-        return None
-    f, wt = (np.array(v, float) for v in zip(*found))
-    order = np.argsort(f)
-    cum = np.cumsum(wt[order])
-    return float(f[order][np.searchsorted(cum, 0.5 * cum[-1])])       # weighted median
-
+        same["channels"].append(name)
+        same["rpm_range"] = [min(same["rpm_range"][0], e["rpm_range"][0]), max(same["rpm_range"][1], e["rpm_range"][1])]
+        same["windows"] = max(same["windows"], e["windows"])
+        same["snr_db"] = max(same["snr_db"], e["snr_db"])
+    order = {"stator line": 0, "steady line": 1, "sideband": 2, "rotor whirl": 3, "locked family": 4}
+    out.sort(key=lambda o: (o["role"] != "f_M", order.get(o["kind"], 5), -o["windows"] * o["snr_db"]))
+    return out
 
 
 def _spread_windows(windows: list[dict], fs: float, max_windows: int):
@@ -392,15 +466,6 @@ def bearing_orders(cfg: dict) -> tuple[float, ...]:
     return tuple(out)
 
 
-_SHARED: dict = {}     # the arrays a forked worker reads (set by diagnose_arrays)
-
-
-def _channel_job(name: str) -> tuple[str, ChannelAnalysis]:
-    g = _SHARED
-    return name, analyse_channel(g["chans"][name], g["fs"], g["f_r"], g["angle"], window_s=g["window_s"],
-                                 params=g["params"])
-
-
 def diagnose_file(path, *, channels=None, window_s: float = 1.0,
                   params: DetectParams = DetectParams(), f_m_hz: float | None = None,
                   workers: int = 2) -> dict:
@@ -421,24 +486,12 @@ def diagnose_arrays(chans: dict, fs: float, rpm, keyphasor_s, meta: dict, *, win
         raise ValueError(f"{meta.get('file', 'data')}: --window {window_s:g} s is longer than "
                          f"the data ({n / fs:g} s)")
     f_r, angle = speed_and_angle(n, fs, rpm, keyphasor_s)
-    _SHARED.update(chans=chans, fs=fs, f_r=f_r, angle=angle, window_s=window_s, params=params)
-    try:
-        workers = min(workers, len(chans), os.cpu_count() or 1)
-        if workers > 1 and "fork" in mp.get_all_start_methods():
-            nw = int(round(window_s * fs))
-            dsp._kernel(params.window, nw, nw)          # computed once, inherited by the workers
-            with mp.get_context("fork").Pool(workers) as pool:
-                analysed = dict(pool.map(_channel_job, list(chans), chunksize=1))
-        else:
-            analysed = dict(map(_channel_job, chans))
-    finally:
-        _SHARED.clear()
-    results = {name: a.windows for name, a in analysed.items()}
-    summary = {name: {**summarise(ws), "learned_locked_orders": list(analysed[name].learned_orders)}
-               for name, ws in results.items()}
-    f_ref = reference_f_m(summary) if f_m_hz is None else float(f_m_hz)
+    r = analyse_run(chans, fs, f_r, angle, window_s=window_s, params=params, f_m_hz=f_m_hz, workers=workers)
+    results, summary = r["windows"], r["summary"]
+    f_m = _f_m_doc(r["f_m"], meta.get("model_frame_mode_hz"))
+    f_ref = f_m["f_m_hz"]
     if f_ref is not None:
-        # where f_M was detected on some channel (all windows if nowhere: a given --f-m)
+        # where f_M ± f_r was detected on some channel (all windows if nowhere)
         when = {w["t_start"] for ws in results.values() for w in ws if w["detected"]}
         for name, ws in results.items():
             sel = [w for w in ws if w["t_start"] in when] or ws
@@ -448,7 +501,8 @@ def diagnose_arrays(chans: dict, fs: float, rpm, keyphasor_s, meta: dict, *, win
     return {"file": meta.get("file"), "format": meta.get("format"), "source": meta.get("source"),
             "fs_hz": fs, "duration_s": n / fs, "window_s": window_s,
             "speed_from": "keyphasor" if keyphasor_s is not None else "rpm",
-            "params": params.as_dict(), "f_m_reference_hz": f_ref,
+            "params": params.as_dict(), "f_m": f_m, "f_m_reference_hz": f_ref,
+            "families": run_families(r["families"], fs / int(round(window_s * fs))),
             "summary": summary, "precession": precession, "windows": results}
 
 
@@ -555,34 +609,57 @@ def _pct(v) -> str:
 
 
 def format_table(doc: dict) -> str:
-    """The terminal report: one row per channel, then the ratios at the rig's f_M."""
+    """The terminal report: the run's f_M, one row per channel (the windows where f_M ± f_r
+    were detected at it), the line families of the run, the ratios at f_M, precession."""
+    fm = doc.get("f_m") or {}
     lines = [f"{doc['file']}: {doc['duration_s']:g} s at {doc['fs_hz']:g} Hz, windows of "
              f"{doc['window_s']:g} s, speed from {doc['speed_from']}"]
+    model = fm.get("model_frame_mode_hz")
+    beside = f"; the rig's linear model: frame mode {model:.1f} Hz" if model else ""
+    if fm.get("f_m_hz") is None:
+        why = " (steady speed: a stator line cannot be told from a whirl or an order)" if fm.get("steady_run") else ""
+        lines.append(f"run's f_M: none found — no line fixed in frequency stands out{why}{beside}")
+    else:
+        what = {"stator line": "a stator line (fixed while the speed changed)",
+                "steady line": "provisional: a fixed line in a steady run (not confirmed as a stator line)",
+                "given": "given with --f-m"}.get(fm.get("kind"), fm.get("kind"))
+        lines.append(f"run's f_M = {fm['f_m_hz']:.1f} Hz: {what}{beside}")
     hdr = (f"{'channel':16s} {'windows':>8s} {'detected':>8s} {'line':>5s} {'ambig.':>6s}  "
-           f"{'f_M (Hz)':>9s}  {'rpm range':>13s}  verdict")
+           f"{'f_M (Hz)':>9s}  {'rpm range':>13s}  at the run's f_M")
     lines += [hdr, "-" * len(hdr)]
     for name, s in doc["summary"].items():
-        fm = f"{s['f_m_hz']:9.1f}" if s["f_m_hz"] is not None else f"{'—':>9s}"
-        if s["f_m_found"]:
-            verdict = "f_M ± k·f_r present"
-        elif s["follows_speed"]:
-            verdict = "line follows speed: not f_M"
+        f_txt = f"{s['f_m_hz']:9.1f}" if s["f_m_hz"] is not None else f"{'—':>9s}"
+        sb = [v for v in (s.get("sidebands") or {}).values() if v.get("significant")]
+        if fm.get("f_m_hz") is None:
+            verdict = "—"
         elif s["windows_detected"]:
-            verdict = f"f_M ± k·f_r in {s['windows_detected']} window(s), not at one frequency"
-        elif s["line_only_hz"] is not None and s["windows_line_only"] >= s["windows"] / 2:
-            verdict, fm = "a line, no f_M ± k·f_r", f"({s['line_only_hz']:.1f})".rjust(9)
+            verdict = f"f_M ± f_r detected in {s['windows_detected']} of {s['windows']} windows"
+        elif s["f_m_found"] and sb:
+            verdict = "f_M and f_M ± f_r stand out averaged over the windows"
+        elif s["f_m_found"]:
+            verdict = "f_M line, no f_M ± f_r"
         else:
-            verdict = "no f_M"
+            verdict = "no line at f_M"
         rr = f"{s['rpm_range'][0]:5.0f}–{s['rpm_range'][1]:<5.0f}" if s["rpm_range"] else f"{'—':>13s}"
         lines.append(f"{name:16s} {s['windows']:8d} {s['windows_detected']:8d} {s['windows_line_only']:5d} "
-                     f"{s['windows_ambiguous']:6d}  {fm}  {rr:>13s}  {verdict}")
+                     f"{s['windows_ambiguous']:6d}  {f_txt}  {rr:>13s}  {verdict}")
+    fams = doc.get("families") or []
+    if fams:
+        lines += ["", f"lines of the run ({len(fams)} families; JSON: families, summary.<channel>.families):",
+                  f"{'kind':14s} {'f (Hz)':>8s} {'rpm range':>13s} {'windows':>7s} {'SNR dB':>6s}  relation"]
+        for e in fams[:12]:
+            rel = e["role"] if e["role"] else (e["relation"] or "")
+            lines.append(f"{e['kind']:14s} {e['f_hz']:8.1f} {e['rpm_range'][0]:6.0f}–{e['rpm_range'][1]:<6.0f} "
+                         f"{e['windows']:7d} {e['snr_db']:6.1f}  {rel} [{', '.join(e['channels'][:3])}"
+                         f"{', …' if len(e['channels']) > 3 else ''}]")
+        if len(fams) > 12:
+            lines.append(f"… {len(fams) - 12} more in the JSON")
     f_ref = doc.get("f_m_reference_hz")
     if f_ref is None:
-        lines += ["", "(f_M found nowhere: give --f-m HZ, e.g. the stator mode of `rig modal`, "
-                      "for the ratios at it)"]
+        lines += ["", "(no f_M: give --f-m HZ, e.g. the stator mode of `rig modal`, for the ratios at it)"]
     else:
-        lines += ["", f"at the rig's f_M = {f_ref:.1f} Hz (ratios to 1X, median over up to 32 windows "
-                      "where f_M was detected):",
+        lines += ["", f"at the run's f_M = {f_ref:.1f} Hz (ratios to 1X, median over up to 32 windows "
+                      "where f_M ± f_r was detected, all windows if none):",
                   f"{'channel':16s} {'1X (peak)':>11s} {'f_M/1X':>9s} {'(f_M−f_r)/1X':>13s} "
                   f"{'(f_M+f_r)/1X':>13s}"]
         for name, s in doc["summary"].items():

@@ -13,6 +13,7 @@ labels. ``cfg`` must already hold the built-in faults (``sim.faults.apply_to_con
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import platform
@@ -105,10 +106,19 @@ class RigSource:
             "profile": {"t_s": list(map(float, self.profile.t)),
                         "rpm": list(map(float, self.profile.rpm))},
             "block_s": self.block_s,
+            "model": self.model_summary,
             **({"scenario": self.scenario} if self.scenario is not None else {}),
             "software": {"name": "virtual-rotor-rig", "version": software_version(),
                          "python": sys.version.split()[0], "platform": platform.platform()},
         }
+
+    @functools.cached_property
+    def model_summary(self) -> dict:
+        """What the rig's linear model says that a recording's reader may compare with:
+        the 3# Frame local mode at standstill (`rig modal`'s stator mode, Hz)."""
+        from sim.modal import stator_mode
+
+        return {"frame_mode_hz": stator_mode(self.sim.model, 0.0)}
 
     def mcap_metadata(self) -> dict[str, dict[str, str]]:
         name, data = wire.meta_record(self.meta())

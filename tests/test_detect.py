@@ -1,11 +1,12 @@
-"""rig.detect on synthetic signals of known content: f_M and f_M ± k·f_r found and measured,
-harmonics and other speed-locked lines never taken for f_M, the false-alarm rate on noise."""
+"""rig.detect on synthetic signals of known content, one window at a time: f_M and
+f_M ± k·f_r found and measured, the carrier told from its sidebands, harmonics and other
+speed-locked lines never taken for f_M, the false-alarm rate on noise."""
 
 import numpy as np
 import pytest
 
 from rig import dsp
-from rig.detect import DetectParams, analyse_window, follows_speed, line_ratios, threshold
+from rig.detect import DetectParams, analyse_window, carrier, line_ratios, threshold, threshold_mean
 
 FS = 8192.0
 N = 8192                                    # 1 s windows, 1 Hz bins
@@ -48,7 +49,7 @@ def test_am_line_at_random_f_m_is_detected_and_measured(seed):
     x, _, _ = synth(rng, f_r, f_m=f_m, a_m=a_m, sb=((-1, lo), (1, hi)),
                     harmonics=(1.0, *rng.uniform(0.01, 0.3, 4)), noise=rng.uniform(0.005, 0.03))
     r = analyse_window(x, FS, f_r)
-    assert r["detected"] and not r["ambiguous"]
+    assert r["detected"]
     assert r["f_m_hz"] == pytest.approx(f_m, abs=0.05)
     assert r["amp_f_m"] == pytest.approx(a_m, rel=0.03)
     assert r["amp_1x"] == pytest.approx(1.0, rel=0.01)
@@ -105,23 +106,39 @@ def test_ramp_fixed_line_found_and_sidebands_tracked():
     assert r["amp_1x"] == pytest.approx(1.0, rel=0.01)
 
 
-def test_on_an_order_no_decision_from_the_search_ambiguous_with_the_track():
+def test_on_an_order_the_sidebands_sit_on_orders_too_not_detected():
+    """4X sweeps 334..342 Hz across f_M = 338 with 3X and 5X present: f_M ∓ f_r run along
+    3X and 5X in this window, so the window cannot say f_M ± f_r (the run-level decision
+    calls such a window ambiguous: tests/test_lines.py)."""
     rng = np.random.default_rng(4)
-    f_r = np.linspace(83.5, 85.5, N)                 # 4X sweeps 334..342 Hz across f_M = 338
-    x, _, _ = synth(rng, f_r, f_m=338.0, a_m=0.5, sb=((-1, 0.25), (1, 0.3)))
+    f_r = np.linspace(83.5, 85.5, N)
+    x, _, _ = synth(rng, f_r, f_m=338.0, a_m=0.5, sb=((-1, 0.25), (1, 0.3)), harmonics=(1.0, 0.3, 0.2, 0.2, 0.1))
     r = analyse_window(x, FS, f_r)
-    assert not r["detected"] and (r["f_m_hz"] is None or abs(r["f_m_hz"] - 338) > 3)
-    r = analyse_window(x, FS, f_r, f_m_hint=338.0)
-    assert r["ambiguous"] and not r["detected"] and r["f_m_hz"] is None
+    assert not r["detected"]
+    assert r["f_m_hz"] is not None and all(s["on_locked_line"] for s in r["sidebands"] if abs(s["k"]) == 1)
 
 
-def test_tracked_hint_finds_the_line_with_a_lower_threshold():
-    rng = np.random.default_rng(5)
-    x, _, _ = synth(rng, 90.0, f_m=338.0, a_m=0.5, sb=((1, 0.3),))
-    wide = analyse_window(x, FS, 90.0)
-    near = analyse_window(x, FS, 90.0, f_m_hint=337.0)
-    assert near["f_m_hz"] == pytest.approx(338.0, abs=0.05) and near["detected"]
-    assert near["threshold_db"] < wide["threshold_db"]
+@pytest.mark.parametrize("seed", range(20))
+def test_carrier_not_a_sideband_under_strong_modulation(seed):
+    """Sidebands from half the carrier to one and a half times it, f_M ± 2·f_r visible as
+    well in half the cases: the reported f_M is the carrier, the line whose ± f_r partners
+    both exist (the largest line is a sideband in about half of these)."""
+    rng = np.random.default_rng(700 + seed)
+    f_r = rng.uniform(25.0, 113.0)
+    f_m = _off_orders(rng, f_r, max(230.0, 3 * f_r + 10), 650.0)
+    lo, hi = rng.uniform(0.5, 1.5, 2)
+    sb = [(-1, lo), (1, hi)] + ([(-2, 0.3), (2, 0.25)] if seed % 2 else [])
+    x, _, _ = synth(rng, f_r, f_m=f_m, a_m=0.2, sb=[(k, 0.2 * a) for k, a in sb], noise=0.003)
+    r = analyse_window(x, FS, f_r)
+    assert r["detected"] and r["f_m_hz"] == pytest.approx(f_m, abs=0.1), (r["f_m_hz"], f_m, f_r)
+
+
+def test_carrier_rule():
+    assert carrier({-1: 0.5, 0: 1.0, 1: 0.6}, {-1: 1, 0: 2, 1: 1}) == 0
+    assert carrier({-1: 1.5, 0: 1.0, 1: 1.4}, {-1: 1, 0: 2, 1: 1}) == 0          # sidebands larger
+    assert carrier({-2: 0.3, -1: 0.9, 0: 1.0, 1: 0.8, 2: 0.3}, {-2: 1, -1: 2, 0: 2, 1: 2, 2: 1}) == 0
+    assert carrier({0: 1.0, 1: 0.4}, {0: 1, 1: 1}) == 0                           # one partner: the larger
+    assert carrier({0: 0.3, 1: 1.0}, {0: 1, 1: 0}) == 0                           # ... of those with one
 
 
 def test_speed_locked_family_in_a_ramp_is_not_f_m():
@@ -211,11 +228,30 @@ def test_threshold_includes_the_floor_scatter():
     assert threshold(1000, 1e-3, 64) > threshold(1000, 1e-3, 256) > t_exact
 
 
-def test_follows_speed():
-    f_r = np.linspace(60, 100, 10)
-    assert follows_speed(3.7 * f_r, f_r) is True
-    assert follows_speed(338 + 0 * f_r, f_r) is False
-    assert follows_speed([338, 338, 339], [90, 91, 92]) is None
+def test_threshold_of_an_average_falls_with_the_windows_and_holds_its_rate():
+    """The mean of k windows' noise SNRs (Gamma(k)/k for an exact floor): the threshold
+    falls with k, stays above the exact-floor value, and on noise holds the rate."""
+    from scipy import stats
+
+    t = [threshold_mean(k, 1e4, 1e-3, 128) for k in (1, 2, 4, 8, 16)]
+    assert all(a > b for a, b in zip(t, t[1:]))
+    assert t[0] == pytest.approx(threshold(10_000, 1e-3, 128))
+    for k, tk in zip((2, 4, 8, 16), t[1:]):
+        exact = stats.gamma.isf(1e-7, k) / k
+        assert exact < tk < 1.25 * exact
+    rng = np.random.default_rng(12)
+    p = DetectParams()
+    hits = 0
+    for _ in range(40):                      # 40 × 4 windows of white noise, 1 s at 4096 Hz
+        snr = np.mean([_snr(rng.standard_normal(4096)) for _ in range(4)], axis=0)
+        hits += int(np.sum(snr[3:-3] > threshold_mean(4, len(snr), 0.05, p.floor_bins)))
+    assert hits <= 2 * 0.05 * 40
+
+
+def _snr(x):
+    from rig import detect
+
+    return detect.prepare(x, 4096.0, 30.0).snr
 
 
 @pytest.mark.parametrize("kw, name", [

@@ -1,5 +1,6 @@
-"""`rig diagnose`: loading NPZ/CSV, windows with a tracked f_M through a ramp that crosses an
-order, the JSON and plots, and one-line errors for bad input."""
+"""`rig diagnose`: loading NPZ/CSV, the run's f_M through a ramp that crosses an order, the
+per-window decision at it, the JSON and plots, and one-line errors for bad input. (The
+run-level identification on its own: tests/test_lines.py.)"""
 
 import json
 import subprocess
@@ -12,7 +13,7 @@ import pytest
 from rig import dsp
 from rig.cli import main
 from rig.detect import DetectParams
-from rig.diagnose import analyse_channel, load_channels, speed_and_angle, summarise
+from rig.diagnose import analyse_channel, load_channels, speed_and_angle
 
 ROOT = Path(__file__).resolve().parents[1]
 FS = 4096.0
@@ -41,47 +42,47 @@ def record():
     return ramp_record()
 
 
-def test_ramp_crossing_an_order_f_m_tracked_ambiguous_at_the_crossing(record):
+def test_ramp_crossing_an_order_f_m_named_ambiguous_at_the_crossing(record):
     t, r, th, ch = record
-    ws, learned = analyse_channel(ch["fm"], FS, r / 60.0, th, window_s=1.0)
-    assert len(ws) == 20 and learned == ()
-    for w in ws:
+    a = analyse_channel(ch["fm"], FS, r / 60.0, th, window_s=1.0)
+    assert a.f_m["f_m_hz"] == pytest.approx(F_M, abs=0.05) and a.f_m["kind"] == "stator line"
+    assert len(a.windows) == 20 and a.learned_orders == ()
+    for w in a.windows:
         fr_lo, fr_hi = r[int(w["t_start"] * FS)] / 60, r[int(w["t_end"] * FS) - 1] / 60
-        near = min(abs(F_M - n * f) for n in (3, 4) for f in (fr_lo, fr_hi))
-        on_order = any(n * fr_lo - 2 <= F_M <= n * fr_hi + 2 for n in (3, 4))
+        on_order = any(n * fr_lo - 2 <= F_M <= n * fr_hi + 2 for n in (3, 4, 5))
         if w["detected"]:
-            assert w["f_m_hz"] == pytest.approx(F_M, abs=0.2)
-            assert not on_order
+            assert w["f_m_hz"] == pytest.approx(F_M, abs=0.2) and not on_order
         else:
-            assert w["ambiguous"], (w["t_start"], near)       # never silently undecided
-            assert near < 6.0                                 # and only next to an order
-    assert sum(w["ambiguous"] for w in ws) >= 1               # the crossing at t ≈ 4.5 s
-    assert sum(w["detected"] for w in ws) >= 16
-    s = summarise(ws)
-    assert s["f_m_found"] and s["f_m_hz"] == pytest.approx(F_M, abs=0.2)
-    assert s["follows_speed"] is False
-    assert s["rpm_range"][0] < 5000 and s["rpm_range"][1] > 5900
+            assert w["ambiguous"] and on_order, (w["t_start"], w["rpm"])   # never silently undecided
+    assert sum(w["ambiguous"] for w in a.windows) >= 1               # the 4X crossing at t ≈ 4.5 s
+    assert sum(w["detected"] for w in a.windows) >= 17
+    fam = [(f["kind"], f["role"], f["slope_hz_per_hz"]) for f in a.families]
+    assert ("stator line", "f_M") in [k[:2] for k in fam]
+    sides = sorted(round(s) for kind, _, s in fam if kind == "sideband")   # f_M ± f_r move with speed
+    assert sides == [-1, 1], fam
 
 
 def test_ramp_harmonics_and_speed_locked_family_not_f_m(record):
     t, r, th, ch = record
     for name in ("harm", "locked"):
-        ws, _ = analyse_channel(ch[name], FS, r / 60.0, th, window_s=1.0)
-        s = summarise(ws)
-        assert not s["f_m_found"], name
-        assert s["windows_detected"] <= 1, name
+        a = analyse_channel(ch[name], FS, r / 60.0, th, window_s=1.0)
+        assert len(a.windows) == 20, name
+        assert a.f_m["f_m_hz"] is None, name
+        assert not any(w["detected"] for w in a.windows), name
+        assert all(f["kind"] in ("locked family", "sideband") or f["windows"] < 3 for f in a.families), \
+            (name, [(f["kind"], f["f_hz"]) for f in a.families])
 
 
 def test_slow_ramp_learns_an_unknown_speed_locked_order():
     """0.5 Hz/s: the order 3.7 family sweeps < 2 bins a window, so each window alone takes
     it for a fixed line; across the run its order stays put while its frequency moves."""
     t, r, th, ch = ramp_record(rpm=(4800.0, 5400.0))
-    ws, learned = analyse_channel(ch["locked"], FS, r / 60.0, th, window_s=1.0)
-    assert learned and abs((learned[0] + 0.3) % 1.0 - 0.0) < 0.01     # 2.7, 3.7 or 4.7
-    assert not summarise(ws)["f_m_found"] and sum(w["detected"] for w in ws) <= 1
-    ws, _ = analyse_channel(ch["fm"] + ch["locked"] - ch["harm"], FS, r / 60.0, th, window_s=1.0)
-    s = summarise(ws)                                  # with f_M as well: f_M is found
-    assert s["f_m_found"] and s["f_m_hz"] == pytest.approx(F_M, abs=0.2)
+    a = analyse_channel(ch["locked"], FS, r / 60.0, th, window_s=1.0)
+    assert a.learned_orders and abs((a.learned_orders[0] + 0.3) % 1.0) < 0.01     # 2.7, 3.7 or 4.7
+    assert a.f_m["f_m_hz"] is None and not any(w["detected"] for w in a.windows)
+    a = analyse_channel(ch["fm"] + ch["locked"] - ch["harm"], FS, r / 60.0, th, window_s=1.0)
+    assert a.f_m["f_m_hz"] == pytest.approx(F_M, abs=0.05)              # with f_M as well: f_M is found
+    assert sum(w["detected"] for w in a.windows) >= 15
 
 
 def _write_npz(path, record, *, keyphasor=False):
@@ -122,7 +123,7 @@ def test_cli_json_table_and_plots(tmp_path, record, capsys):
     assert main(["diagnose", str(f), "--json", str(out), "--window", "1",
                  "--channels", "fm,harm", "--locked-orders", "none"]) == 0
     text = capsys.readouterr().out
-    assert "fm" in text and "f_M ± k·f_r present" in text
+    assert "run's f_M = 338.0 Hz: a stator line" in text and "f_M ± f_r detected in" in text
     doc = json.loads(out.read_text())
     assert set(doc["windows"]) == {"fm", "harm"}
     w = next(w for w in doc["windows"]["fm"] if w["detected"])
