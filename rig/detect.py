@@ -47,6 +47,7 @@ from scipy.special import gammainccinv, gammaln
 from . import dsp
 
 TWO_PI = 2.0 * np.pi
+SWEPT_BINS = 8.0        # a window whose 2X sweeps more bins than this gets its floor between the orders
 
 
 @dataclass(frozen=True)
@@ -118,15 +119,23 @@ class _Frame:
         power = self.amp * self.amp
         self.df = fs / n
         # a recording's dynamic range: noise-free data (a simulator's) gets a floor too
-        self.floor = np.maximum(_floor(power, p.floor_bins),
-                                np.float32(power[2:].max(initial=0.0) * 10.0 ** (-p.dynamic_range_db / 10.0)))
+        least = np.float32(power[2:].max(initial=0.0) * 10.0 ** (-p.dynamic_range_db / 10.0))
+        self.floor = np.maximum(_floor(power, p.floor_bins), least)
         self.snr = power / self.floor
         self.e1 = _phasor(angle)                 # e^{-jθ}: the order phasor
-        orders = _locked(p.locked_orders, p.locked_combinations, int(0.5 * fs / self.fr_lo) + 2)
+        self.orders = _locked(p.locked_orders, p.locked_combinations, int(0.5 * fs / self.fr_lo) + 2)
         half = p.tol_bins * self.df
-        self.zones = (orders * self.fr_lo - half, orders * self.fr_hi + half)
-
+        self.zones = (self.orders * self.fr_lo - half, self.orders * self.fr_hi + half)
         self._memo: dict = {}
+        if 2.0 * (self.fr_hi - self.fr_lo) > SWEPT_BINS * self.df:
+            # a fast sweep smears each order into a plateau as wide as its sweep; those of
+            # the orders present are lines, not noise: the floor is taken between them
+            t = threshold(3, p.pfa_sideband, p.floor_bins, dsp.enbw_bins(p.window, n))
+            act = active_orders(self, self.orders, t)
+            if act.size:
+                swept = _in_zones(self.freqs, (act * self.fr_lo - half, act * self.fr_hi + half))
+                self.floor = np.maximum(_floor(power, p.floor_bins, exclude=swept), least)
+                self.snr = power / self.floor
 
     @functools.cached_property
     def freqs(self) -> np.ndarray:
@@ -233,18 +242,31 @@ def _locked(locked_orders: tuple[float, ...], c: int, n_max: int) -> np.ndarray:
     return out
 
 
-def _floor(power: np.ndarray, bins: int) -> np.ndarray:
+def _floor(power: np.ndarray, bins: int, exclude: np.ndarray | None = None) -> np.ndarray:
     """Mean noise power per bin: the middle order statistic of blocks of ``bins`` bins
-    (the median) / ln 2, interpolated between block centres."""
+    (the median) / ln 2, interpolated between block centres. ``exclude``: bins left out of
+    the medians (lines known to be there); a block with fewer than a quarter of its bins
+    left takes its neighbours' values."""
     n = len(power)
     b = min(bins, n)
     k = b // 2
     nb = n // b
-    med = np.partition(power[: nb * b].reshape(nb, b), k, axis=1)[:, k]
-    centres = np.arange(nb) * b + 0.5 * (b - 1)
+    starts = np.arange(nb) * b
     if nb * b < n:                               # the tail: the last b bins
-        med = np.append(med, np.partition(power[n - b:], k)[k])
-        centres = np.append(centres, n - b + 0.5 * (b - 1))
+        starts = np.append(starts, n - b)
+    centres = starts + 0.5 * (b - 1)
+    blocks = power[starts[:, None] + np.arange(b)]
+    if exclude is None:
+        med = np.partition(blocks, k, axis=1)[:, k]
+    else:
+        keep = ~exclude[starts[:, None] + np.arange(b)]
+        srt = np.sort(np.where(keep, blocks, np.inf), axis=1)
+        cnt = keep.sum(axis=1)
+        ok = cnt >= b // 4
+        med = srt[np.arange(len(starts)), np.maximum(cnt // 2, 0).clip(max=b - 1)]
+        if not ok.any():
+            return _floor(power, bins)
+        med, centres = med[ok], centres[ok]
     med = np.maximum(med / math.log(2.0), np.finfo(float).tiny)
     return np.interp(np.arange(n), centres, med)
 
@@ -301,20 +323,23 @@ def _tracked(fr: _Frame, f0_hz: float, k: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) * fr.df, np.abs(v) * (2.0 / fr.sw)
 
 
-def _path(fr: _Frame, f0_hz: float, k: int = 0) -> tuple[float, float, float, float]:
+def _path(fr: _Frame, f0_hz: float, k: int = 0) -> tuple[float, float, float, tuple[float, float]]:
     """The line on the path f0 + k·f_r(t) (k = 0: fixed at f0): frequency (at the window's
-    mean speed), amplitude and SNR (power/floor) of the best point round it, and the SNR
-    exactly on the path (what an average over windows adds up). A path that moves less than
-    a bin in the window: the 3 FFT bins round it, kernel-refined; else the window
-    demodulated along it (5 points half a bin apart): speed-compensated."""
+    mean speed), amplitude and SNR (power/floor) of the best point round it, and the SNRs on
+    the path (what an average over windows adds up: the two FFT bins that bracket it, or
+    twice the value exactly on it). A path that moves less than a bin in the window: the 3
+    FFT bins round it, kernel-refined; else the window demodulated along it (5 points half a
+    bin apart): speed-compensated."""
     f_c = f0_hz + k * fr.fr
     if abs(k) * (fr.fr_hi - fr.fr_lo) <= fr.df:
         f_out, a_out, snr = _fft_line(fr, f_c)
-        return f_out, a_out, snr, float(fr.snr[int(round(f_c / fr.df))])
+        i = int(f_c / fr.df)
+        return f_out, a_out, snr, (float(fr.snr[i]), float(fr.snr[i + 1]))
     offs, v = _tracked(fr, f0_hz, k)
     i = int(np.argmax(v))
     floor = float(np.interp(f_c / fr.df, np.arange(len(fr.floor)), fr.floor))
-    return float(f_c + offs[i]), float(v[i]), float(v[i] ** 2 / floor), float(v[2] ** 2 / floor)
+    on = float(v[2] ** 2 / floor)
+    return float(f_c + offs[i]), float(v[i]), float(v[i] ** 2 / floor), (on, on)
 
 
 def _fft_line(fr: _Frame, f_hz: float) -> tuple[float, float, float]:
@@ -427,11 +452,14 @@ def _order_sharper(fr: _Frame, f_hz: float, amp_hz: float) -> bool:
     if fr.slow(f_hz):
         return False
     orders, amp = fr.order_spectrum
-    sel = np.nonzero((orders >= f_hz / fr.fr_hi - 2 * orders[1]) & (orders <= f_hz / fr.fr_lo + 2 * orders[1]))[0]
+    # the orders the line would be, were it one: its frequency within their sweep
+    sel = np.nonzero((orders >= f_hz / fr.fr_hi - orders[1]) & (orders <= f_hz / fr.fr_lo + orders[1]))[0]
     sel = sel[(sel > 0) & (sel < len(amp) - 1)]
     if sel.size == 0:
         return False
     k = sel[np.argmax(amp[sel])]
+    if leakage(amp, int(k)):          # the skirt of a stronger order next to it, not this line
+        return False
     _, a = dsp._refine(amp, np.array([k]), fr.window, len(fr.xw), len(fr.xw))
     return bool(a[0] > amp_hz)
 
@@ -607,7 +635,9 @@ def measure_at(fr: _Frame, f0_hz: float, k_max: int) -> dict:
     and on the paths f0 + k·f_r(t), |k| ≤ k_max, each (frequency, amplitude, SNR, SNR on
     the path) (:func:`_path`), and whether the bin at f0 could be window leakage of a
     stronger neighbour (``leak``)."""
-    out = {"line": _path(fr, f0_hz, 0), "leak": _leakage(fr, int(round(f0_hz / fr.df))), "sb": {}}
+    i = int(round(f0_hz / fr.df))
+    top = i - 1 + int(np.argmax(fr.amp[i - 1: i + 2]))
+    out = {"line": _path(fr, f0_hz, 0), "leak": _leakage(fr, top), "sb": {}}
     for k in (k for j in range(1, k_max + 1) for k in (-j, j)):
         if 3 * fr.df < f0_hz + k * fr.fr < 0.5 * fr.fs - 3 * fr.df:
             out["sb"][k] = _path(fr, f0_hz, k)

@@ -43,7 +43,7 @@ import numpy as np
 from . import detect, dsp
 from .detect import DetectParams
 
-STATOR_SLOPE = 0.02     # Hz of line per Hz of shaft speed: a stator line moves less
+STATOR_SLOPE = 0.05     # Hz of line per Hz of shaft speed: a stator line moves less
 TOL_BINS = 1.5          # frequencies this close (bins) are the same line
 MAX_GAP = 4             # windows a track may miss (an order crossing, a weak window)
 NEIGHBOURS = 5          # windows each side that tell whether a speed-locked line is present
@@ -77,12 +77,14 @@ class Track:
 
     def predict(self, f_r_hz: float, df: float) -> tuple[float, float]:
         """Predicted frequency at shaft frequency ``f_r_hz`` and the gate round it: a new
-        track may move like any order up to its own (f/f_r), a longer one by its slope."""
+        track may move by up to 1.1 Hz per Hz of f_r (a whirl, a sideband; a line that moves
+        faster is sharper in the order domain and no candidate, unless it moves less than 2
+        bins a window) and a bin; a longer one moves by its slope."""
         df_r = abs(f_r_hz - self.f_r[-1])
         if len(self.f) >= 2 and np.ptp(self.f_r[-6:]) > 1e-9:
             b = float(np.polyfit(self.f_r[-6:], self.f[-6:], 1)[0])
             return self.f[-1] + b * (f_r_hz - self.f_r[-1]), TOL_BINS * df + (0.2 + 0.2 * abs(b)) * df_r
-        return self.f[-1], TOL_BINS * df + 1.1 * (self.f[-1] / self.f_r[-1]) * df_r
+        return self.f[-1], (TOL_BINS + 1.0) * df + 1.1 * df_r
 
 
 class Tracker:
@@ -140,14 +142,24 @@ class Tracker:
 
 def motion(tr: Track, df: float) -> tuple[float, float]:
     """Slope b = df/df_r of a track (Hz per Hz of shaft frequency) and its standard error:
-    the least-squares line through its points, the frequency scatter taken no smaller than a
-    tenth of a bin (a third with three points or fewer)."""
+    the least-squares line through its points (with 4 points or more, those more than 3
+    robust deviations off the Theil–Sen line left out), the frequency scatter taken no
+    smaller than a tenth of a bin (a third with three points or fewer)."""
     f, fr = np.asarray(tr.f), np.asarray(tr.f_r)
-    n = len(f)
-    if n < 2 or np.ptp(fr) < 1e-9:
+    if len(f) < 2 or np.ptp(fr) < 1e-9:
         return 0.0, math.inf
+    if len(f) >= 4:                     # a point taken from a crossing order's skirt: left out
+        i, j = np.triu_indices(len(f), 1)
+        ok = fr[j] != fr[i]
+        b0 = float(np.median((f[j] - f[i])[ok] / (fr[j] - fr[i])[ok])) if ok.any() else 0.0   # Theil–Sen
+        r0 = f - b0 * fr
+        r0 = r0 - np.median(r0)
+        keep = np.abs(r0) <= max(3.0 * 1.4826 * float(np.median(np.abs(r0))), TOL_BINS * df)
+        if 2 <= keep.sum() < len(f) and np.ptp(fr[keep]) > 1e-9:
+            f, fr = f[keep], fr[keep]
     b, a = np.polyfit(fr, f, 1)
     res = f - (a + b * fr)
+    n = len(f)
     s_f = max(float(np.sqrt(np.sum(res * res) / (n - 2))) if n > 2 else 0.0, (0.1 if n > 3 else 0.3) * df)
     return float(b), s_f / (float(np.std(fr)) * math.sqrt(n))
 
@@ -366,10 +378,11 @@ def _spans(n: int) -> float:
 def decide(meas: dict, masked: dict[int, bool], t_line: float, t_sb: float) -> tuple[bool, bool, bool]:
     """(detected, ambiguous, line) of one window at a given f_M from its
     rig.detect.measure_at and the masks of its paths (k → a speed-locked line present
-    crosses it): the line over ``t_line`` (not leakage) and a k = ±1 sideband over ``t_sb``
-    on an unmasked path; ambiguous when the line's path is masked, or every ±1 path there is."""
+    crosses it): the line over ``t_line`` and a k = ±1 sideband over ``t_sb`` on an unmasked
+    path; ambiguous when the line's path is masked, when the bin at f_M could be leakage of
+    a stronger neighbour, or when every ±1 path there is masked."""
     sides = [k for k in (-1, 1) if k in meas["sb"]]
-    ambiguous = masked.get(0, False) or all(masked.get(k, False) for k in sides)
+    ambiguous = masked.get(0, False) or meas["leak"] or all(masked.get(k, False) for k in sides)
     line = meas["line"][2] > t_line and not meas["leak"]
     sb = any(meas["sb"][k][2] > t_sb and not masked.get(k, False) for k in sides)
     return (not ambiguous) and line and sb, bool(ambiguous), bool(line)
@@ -623,7 +636,7 @@ class RunLines(_Report):
                 tr = c.tracker.tracks[i]
                 cands.append({"f0": float(np.median(tr.f)), "evidence": _evidence(tr),
                               "kind": self.infos(name)[i]["kind"], "channel": name,
-                              "span": (tr.t[0], tr.t[-1]), "df": c.tracker.df})
+                              "span": (tr.t[0], tr.t[-1]), "df": c.tracker.df, "averaged": tr.averaged})
         cands.sort(key=lambda d: -d["evidence"])
         out: list[dict] = []
         for d in cands:
@@ -631,8 +644,10 @@ class RunLines(_Report):
             if same is None:
                 if len(out) < max_n:
                     out.append({"f0": d["f0"], "evidence": d["evidence"], "kinds": {d["channel"]: d["kind"]},
-                                "spans": {d["channel"]: d["span"]}})
+                                "spans": {d["channel"]: d["span"]}, "averaged": d["averaged"]})
                 continue
+            if d["averaged"] and not same["averaged"]:     # the average measures the frequency better
+                same.update(f0=d["f0"], averaged=True)
             same["evidence"] += d["evidence"]
             same["kinds"].setdefault(d["channel"], d["kind"])
             a, b = same["spans"].get(d["channel"], d["span"])
@@ -701,12 +716,13 @@ class RunLines(_Report):
         hyp = m_bins * _spans(len(c.windows))
 
         def mean_test(v, m, pfa):
+            """The better of the two bracketing bins, averaged over the windows (m doubled)."""
             k = len(v)
             if k == 0:
                 return None, False
             k_eff = max(1, min(MAX_AVERAGE, int(round(k * self.independence))))
-            s = float(np.mean(v))
-            return 10.0 * math.log10(max(s, 1e-30)), s > detect.threshold_mean(k_eff, m, pfa, p.floor_bins, enbw)
+            s = float(np.max(np.mean(v, axis=0)))
+            return 10.0 * math.log10(max(s, 1e-30)), s > detect.threshold_mean(k_eff, 2 * m, pfa, p.floor_bins, enbw)
 
         snr, sig = mean_test(line, hyp, p.pfa)
         sides = {}
@@ -764,13 +780,7 @@ class RunLines(_Report):
         best = max(pool, key=rank) if pool else None
         if best is not None:
             best["role"] = "f_M"
-        f_meas = None
-        if best is not None:
-            v = [c.meas[j][best["f0"]]["line"][0] for name, c in self.ch.items() for j in c.meas
-                 if best["f0"] in c.meas[j] and self.decision(name, j, best["f0"], look_ahead=look_ahead)[2]]
-            f_meas = float(np.median(v)) if v else best["f0"]
-        return {"f_m_hz": f_meas if not (best and best["given"]) else best["f0"],
-                "f0_hz": best["f0"] if best else None,
+        return {"f_m_hz": best["f0"] if best else None, "f0_hz": best["f0"] if best else None,
                 "kind": None if best is None else ("given" if best["given"] else best["kind"]),
                 "provisional": provisional and best is not None, "steady_run": steady_run,
                 "carriers": rows}
@@ -779,9 +789,8 @@ class RunLines(_Report):
 def _steady_families(rows: list[dict], f_r: float, tol: float, k_max: int, orders: tuple[float, ...]) -> None:
     """At steady speed: the significant fixed lines spaced by multiples of f_r are one
     family; its carrier (rig.detect.carrier) keeps ``role`` None, the others become
-    ``sideband k of f`` of it; a family whose carrier is another (stronger) family's line
-    shifted by m·f_r + n·f_v (n ≠ 0: a whirl's sum with a speed-locked order) is marked
-    ``sum with`` it."""
+    ``sideband k of f`` of it; two families whose lines are shifted by m·f_r + n·f_v
+    (n ≠ 0: a whirl and its sum with a speed-locked order) are both marked ``sum with``."""
     sig = [r for r in rows if r["significant"] and not r["given"]]
     groups: list[list[dict]] = []
     for r in sorted(sig, key=lambda r: r["f0"]):
@@ -804,14 +813,15 @@ def _steady_families(rows: list[dict], f_r: float, tol: float, k_max: int, order
         carriers.append((idx[c], g))
     if not orders:
         return
-    carriers.sort(key=lambda cg: -(cg[0]["snr_db"] or -300))
     for i, (cb, _) in enumerate(carriers):
         for ca, ga in carriers[:i]:
-            if ca["role"] not in (None, "f_M"):
-                continue
             hit = next((x for x in ga for s in (1, -1)
                         if (comb := _combination((cb["f0"] - s * x["f0"]) / f_r, orders, f_r, tol)) is not None
                         and comb[1] != 0), None)
-            if hit is not None:
-                cb["role"] = f"sum with the line at {hit['f0']:.1f} Hz (a speed-locked order)"
-                break
+            if hit is None:
+                continue
+            # one is the other's sum with a speed-locked order (a whirl's with the roller pass,
+            # say): at one speed neither can be the stator line's family
+            for r, other in ((cb, hit), (ca, cb)):
+                if r["role"] is None:
+                    r["role"] = f"sum with the line at {other['f0']:.1f} Hz and a speed-locked order"
