@@ -25,8 +25,9 @@ window cannot tell these apart; the run can. The rules (docs/diagnostics.md):
 - **Carrier.** In a family f0 + j·f_r the carrier is the member whose ± f_r partners both
   exist (rig.detect.carrier); along a ramp only the carrier is fixed in frequency.
 - **f_M.** The stator line with f_M ± f_r detected in the most windows (then the strongest);
-  in a steady run, where no line can be confirmed, the same among the steady lines that are
-  not a whirl's sum with a speed-locked order, marked ``provisional``.
+  in a steady run (speed within ``STEADY_RUN``), where no line can be confirmed, the same
+  among the carriers of the steady families that are not a whirl's sum with a
+  speed-locked order, marked ``provisional``.
 - **Per window** at the run's f_M (:func:`decide`): the line within ±1 bin of f_M over the
   3-bin threshold and f_M − f_r or f_M + f_r, read along the shaft angle, over the
   sideband threshold; ``ambiguous`` (no decision) where a speed-locked line that is present
@@ -49,6 +50,7 @@ MAX_GAP = 4             # windows a track may miss (an order crossing, a weak wi
 NEIGHBOURS = 5          # windows each side that tell whether a speed-locked line is present
 AWAY_BINS = 3           # ... where it stands this far (bins, beyond TOL) from the path
 STEADY_SPEED = 0.002    # relative speed change within which windows are averaged (Welch)
+STEADY_RUN = 0.02       # a run whose speed stays within this (relative) is steady: f_M provisional
 MAX_AVERAGE = 32        # the threshold of an average never falls below that of this many windows
 MAX_CARRIERS = 8        # fixed lines measured in every window (pass 2), run-wide
 
@@ -741,7 +743,7 @@ class RunLines(_Report):
         if not all_w:
             return {"f_m_hz": None, "kind": None, "provisional": False, "carriers": [], "steady_run": True}
         f_r = np.array([w["f_r_hz"] for w in all_w])
-        steady_run = bool(f_r.max() <= 1.1 * f_r.min())
+        steady_run = bool(f_r.max() <= (1.0 + STEADY_RUN) * f_r.min())
         f_r_run = float(np.median(f_r))
         df = min(c.tracker.df for c in self.ch.values() if c.tracker is not None)
         tol = TOL_BINS * df

@@ -48,11 +48,12 @@ def test_fm_sideband_margin_is_positive_exactly_when_it_detects():
     on = list(fm_sideband(_synthetic(a_m=5e-5, a_sb=2e-5), channels=("frame3_v",)))
     off = list(fm_sideband(_synthetic(seed=1), channels=("frame3_v",)))
     line_only = list(fm_sideband(_synthetic(a_m=5e-5, seed=2), channels=("frame3_v",)))
+    assert len(on) == len(off) == len(line_only) == 2                  # one per 1 s window
     assert all(d.score > 0 and d.detected and abs(d.freq_hz - 338.0) < 1.0 for d in on)
     assert all(d.score < 0 and not d.detected for d in off)
     assert all(d.score < 0 for d in line_only)                        # no f_M ± f_r: the rule says no
     lo = list(fm_sideband(_synthetic(a_m=5e-5, seed=2), channels=("frame3_v",), require="line"))
-    assert all(d.score > 0 for d in lo)                               # the line stage alone says yes
+    assert len(lo) == 2 and all(d.score > 0 for d in lo)              # the line stage alone says yes
     assert [d.t_s for d in on] == [1.0, 2.0]
 
 

@@ -1,5 +1,6 @@
-"""Live diagnostics: blocks in, reports out at the hop rate, f_M found and tracked,
-harmonics never called f_M, bad payloads skipped."""
+"""Live diagnostics: blocks in, reports out at the hop rate, f_M found and decided by the
+same run-level rule as `rig diagnose` (the two agree on a ramp), harmonics never called
+f_M, bad payloads skipped."""
 
 import numpy as np
 import pytest
@@ -15,13 +16,17 @@ CAL = wire.calibration_message({"quantity": "velocity", "unit": "m/s", "sensitiv
 
 
 def _stream(x, f_r_hz, block=1024, channel="frame3_v", start_ns=10**18):
-    """The bus messages of a signal x (m/s) with speed readings, in 40 ms blocks."""
+    """The bus messages of a signal x (m/s) with speed readings (f_r_hz: a number, or one
+    per sample), in 40 ms blocks."""
     out = []
+    f_r = np.broadcast_to(np.asarray(f_r_hz, float), (len(x),))
     for i in range(len(x) // block):
         t0 = start_ns + int(round(i * block / FS * 1e9))
         counts = np.round(x[i * block:(i + 1) * block] / 1e-7).astype(np.int32)
+        mid = i * block + block // 2
         out.append(("rig/v/speed", "rig.v1.Speed",
-                    pb.Speed(t_ns=t0, rpm=60.0 * f_r_hz, sequence=i).SerializeToString()))
+                    pb.Speed(t_ns=t0 + int(round(block / 2 / FS * 1e9)), rpm=60.0 * f_r[mid],
+                             sequence=i).SerializeToString()))
         out.append((f"rig/v/sensor/{channel}", "rig.v1.SampleBlock",
                     wire.sample_block(channel, CAL, t0, FS, i, counts)))
     return out
@@ -86,8 +91,8 @@ def test_a_gap_restarts_the_window_instead_of_splicing():
     _, reps = _run(msgs)
     # the first full window after the gap ends ≥ 1 s after the gap
     assert reps[0].t_end_ns - 10**18 == pytest.approx(1.0e9, abs=0.05e9)
-    later = [r for r in reps[1:]]
-    assert all(r.t_start_ns - 10**18 >= 1.2e9 for r in later)
+    later = reps[1:]
+    assert len(later) >= 2 and all(r.t_start_ns - 10**18 >= 1.2e9 for r in later)
 
 
 def test_alarm_needs_two_detected_windows_in_a_row_and_six_clear_ones_to_reset():
@@ -99,3 +104,32 @@ def test_alarm_needs_two_detected_windows_in_a_row_and_six_clear_ones_to_reset()
     assert [a.update(d) for d in [False] * 5 + [True]] == [None] * 6   # a clear run broken: still up
     assert [a.update(d) for d in [False] * 6] == [None] * 5 + ["cleared"]
     assert not a.active
+
+
+def test_live_and_offline_decide_the_same_windows_of_a_ramp():
+    """A 16 s ramp 4000 → 6400 rpm with 1X–4X and a stator line at 337.6 Hz with f_M ± f_r:
+    the live analyser (past windows only) and `rig diagnose`'s analysis (the whole run)
+    name the same f_M and decide the same 1 s windows alike once the line has been
+    followed over a few seconds of speed change."""
+    from rig import dsp
+    from rig.diagnose import analyse_channel
+
+    n = int(16 * FS)
+    t = np.arange(n) / FS
+    f_r = np.linspace(4000.0, 6400.0, n) / 60.0
+    th = dsp.angle_from_rpm(60.0 * f_r, FS)
+    rng = np.random.default_rng(5)
+    x = 1e-3 * (np.cos(th) + 0.05 * np.cos(2 * th + 1) + 0.02 * np.cos(3 * th + 2) + 0.02 * np.cos(4 * th + 3))
+    ph = 2 * np.pi * 337.6 * t
+    x += 2e-5 * np.cos(ph) + 8e-6 * np.cos(ph - th) + 9e-6 * np.cos(ph + th)
+    x += 2e-7 * rng.standard_normal(n)
+    off = analyse_channel(x, FS, f_r, th)
+    assert off.f_m["f_m_hz"] == pytest.approx(337.6, abs=0.1) and off.f_m["kind"] == "stator line"
+    _, reps = _run(_stream(x, f_r))
+    live = {round((r.t_end_ns - 10**18) / 1e9, 3): r for r in reps}
+    pairs = [(w, live.get(round(w["t_end"], 3))) for w in off.windows if w["t_start"] >= 6.0]
+    assert len(pairs) == 10 and all(r is not None for _, r in pairs)
+    assert sum(w["detected"] for w, _ in pairs) >= 8
+    assert all(abs(r.f_m_hz - 337.6) < 0.5 for _, r in pairs if r.has_f_m)
+    same = sum(w["detected"] == r.detected and w["ambiguous"] == r.ambiguous for w, r in pairs)
+    assert same >= 9, [(w["t_end"], w["detected"], r.detected, w["ambiguous"], r.ambiguous) for w, r in pairs]
