@@ -1,6 +1,8 @@
 """docs/roc_clearance.png: the ROC of the built-in f_M ± f_r detector on the clearance
 campaign (examples/campaigns/clearance_roc.toml: 40 healthy and 40 faulty runs), with the
-ROC of its first stage (the f_M line alone) beside it.
+ROC of its first stage (the f_M line alone) beside it. A faulty run's detection counts only
+at the frame mode (± the campaign's freq_tolerance); the legend gives the AUC without that
+check as well.
 
     python examples/roc_clearance.py [DIR]     # DIR: the campaign's --out (run if missing)
 """
@@ -29,7 +31,7 @@ def main(out: Path) -> None:
     for name, style in (("fm_sideband", "-"), ("fm_line", "--")):
         s = doc["detectors"][name]["clearance 0.2 mm"]
         ax.step(s["roc"]["fpr"], s["roc"]["tpr"], style, where="post", lw=1.8,
-                label=f"{labels[name]}: AUC {s['auc']:.3f}")
+                label=f"{labels[name]}: AUC {s['auc']:.3f} at f_M ({s['auc_any_frequency']:.3f} at any f)")
         ax.plot([s["pfa"]], [s["pd_at_pfa"]], "o", color=ax.lines[-1].get_color())
         ax.annotate(f"P_D {s['pd_at_pfa']:.2f} at P_FA {s['pfa']:.2f}", (s["pfa"], s["pd_at_pfa"]),
                     textcoords="offset points", xytext=(8, -12), fontsize=7)
@@ -39,7 +41,7 @@ def main(out: Path) -> None:
     n = doc["detectors"]["fm_sideband"]["clearance 0.2 mm"]
     ax.set_title(f"0.2 mm clearance vs zero clearance, 5000–6800 rpm\n{n['n_pos']} + {n['n_neg']} runs of 2 s "
                  "through the sensors and DAQ, 1 s windows", fontsize=8)
-    ax.legend(loc="lower right", fontsize=7)
+    ax.legend(loc="center right", fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     dst = ROOT / "docs" / "roc_clearance.png"

@@ -8,6 +8,7 @@ The spec (TOML; paths relative to the spec's directory)::
     seed = 2025             # master seed: run j of class i gets its seed and draws from (seed, i, j)
     window_s = 1.0          # analysis window of the built-in detectors (meta["window_s"])
     pfa = 0.05              # false-alarm rate for P_D, the threshold and the delays
+    freq_tolerance = 0.02   # a detection of a fault with a frequency hits within this share of it
     duration_s = 2.0        # optional: every run's profile cut or held to this
     settle_s = 1.0          # optional: every run's settle
     scenario = "base.toml"  # optional: a scenario every class starts from
@@ -43,7 +44,16 @@ fault is scored against all healthy runs pooled.
 Output in DIR: ``campaign.json`` (the spec and its hash), ``runs/<run>.json`` (each run:
 scenario, truth, detections), ``runs.csv`` (a row per run and detector), ``scores.json``
 and ``scores.csv`` (per detector and fault class: AUC, the whole ROC, P_D at ``pfa``,
-delays after onset, frequency errors), ``roc_<detector>.png``. A run's result is written
+delays after onset, frequency errors), ``roc_<detector>.png``.
+
+Scores are frequency-aware (a localisation ROC): for a fault whose truth has a frequency
+(``truth_freq_hz``: the clearance's is the rig model's 3# Frame mode at the run's speed,
+sim.faults), a positive run's score is the largest of its detections whose ``freq_hz``
+lies within ``freq_tolerance`` (relative) of it; a detection at another frequency is a
+miss, and a run with nothing but misses ranks below every healthy run. Detections without
+a frequency are not checked (``freq_checked`` says what share of the scoring detections
+had one). ``auc_any_frequency`` is the AUC without the check; ``freq_error_hz``
+summarises, over the positive runs, |f − truth| of each run's strongest detection. A run's result is written
 when it finishes (atomically), so an interrupted campaign resumes where it stopped (run the
 same command again); a changed spec in the same DIR is refused.
 
@@ -112,6 +122,7 @@ class CampaignSpec:
     text: str
     duration_s: float | None = None
     settle_s: float | None = None
+    freq_tolerance: float = 0.02
 
     @property
     def hash(self) -> str:
@@ -136,7 +147,7 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
         if k not in ("campaign", "class", "detector"):
             raise ValueError(f"unknown table [{k}] (expected campaign, class, detector)")
     head = doc.get("campaign", {})
-    allowed = {"name", "seed", "window_s", "pfa", "duration_s", "settle_s", "scenario"}
+    allowed = {"name", "seed", "window_s", "pfa", "freq_tolerance", "duration_s", "settle_s", "scenario"}
     for k in head:
         if k not in allowed:
             raise ValueError(f"unknown key campaign.{k} (expected {', '.join(sorted(allowed))})")
@@ -147,6 +158,9 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
     pfa = head.get("pfa", 0.05)
     if isinstance(pfa, bool) or not isinstance(pfa, (int, float)) or not 0 <= pfa < 1:
         raise ValueError(f"campaign.pfa must be in [0, 1) (got {pfa!r})")
+    f_tol = head.get("freq_tolerance", 0.02)
+    if isinstance(f_tol, bool) or not isinstance(f_tol, (int, float)) or not 0 < f_tol < 1:
+        raise ValueError(f"campaign.freq_tolerance must be in (0, 1) (got {f_tol!r})")
     dur = None if head.get("duration_s") is None else _pos(head["duration_s"], "campaign.duration_s")
     settle = None if head.get("settle_s") is None else _pos(head["settle_s"], "campaign.settle_s", strict=False)
     base_doc = _scenario_file(head["scenario"], base) if "scenario" in head else {}
@@ -185,6 +199,7 @@ def parse_spec(doc: dict, *, base: Path, text: str | None = None) -> CampaignSpe
     if len({d.name for d in dets}) != len(dets):
         raise ValueError("detector names must be unique")
     return CampaignSpec(name=str(head.get("name", "campaign")), seed=seed, window_s=window_s, pfa=float(pfa),
+                        freq_tolerance=float(f_tol),
                         classes=classes, detectors=dets, base=base,
                         text=text if text is not None else json.dumps(doc, sort_keys=True, default=str),
                         duration_s=dur, settle_s=settle)
@@ -548,18 +563,37 @@ def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, 
 
 # ---------------------------------------------------------------- scoring
 
-def _run_score(r: dict, det: str) -> tuple[float, list]:
+def _run_score(r: dict, det: str, freq_tolerance: float | None = None) -> tuple[float, list]:
+    """A run's score and the detections that count: after the onset for a positive run and,
+    with ``freq_tolerance``, only those at the fault's truth frequency (module docstring)."""
     ds = r["detections"].get(det, [])
     if r["positive"] and r.get("onset_s") is not None:
         ds = [d for d in ds if d["t_s"] > r["onset_s"] + 1e-9]
+    truth = [f["truth_freq_hz"] for f in r.get("faults", []) if f.get("truth_freq_hz")]
+    if r["positive"] and freq_tolerance is not None and truth:
+        ds = [d for d in ds if d.get("freq_hz") is None
+              or min(abs(d["freq_hz"] - f) / f for f in truth) <= freq_tolerance]
     scores = [d["score"] for d in ds if d["score"] is not None]
     return (max(scores) if scores else -math.inf), ds
 
 
+def _answer(r: dict, det: str) -> tuple[float | None, bool]:
+    """|f − truth| (Hz) of a positive run's strongest detection after onset (None when the
+    fault has no frequency or the detection gives none), and whether it gave one."""
+    _, ds = _run_score(r, det)
+    truth = [f["truth_freq_hz"] for f in r.get("faults", []) if f.get("truth_freq_hz")]
+    best = max((d for d in ds if d["score"] is not None), key=lambda d: d["score"], default=None)
+    if best is None or best.get("freq_hz") is None or not truth:
+        return None, best is not None and best.get("freq_hz") is not None
+    return min(abs(best["freq_hz"] - f) for f in truth), True
+
+
 def score(results: list[dict], spec: CampaignSpec) -> dict:
-    """Per detector and fault class (and all faults pooled): AUC, ROC, P_D at spec.pfa with
-    its threshold, delays after onset and frequency errors of the detected runs."""
-    out = {"campaign": spec.name, "pfa": spec.pfa, "runs": len(results), "detectors": {}}
+    """Per detector and fault class (and all faults pooled): AUC (frequency-aware), ROC,
+    P_D at spec.pfa with its threshold, delays after onset, the AUC without the frequency
+    check and the frequency errors (module docstring)."""
+    tol = spec.freq_tolerance
+    out = {"campaign": spec.name, "pfa": spec.pfa, "freq_tolerance": tol, "runs": len(results), "detectors": {}}
     neg = [r for r in results if not r["positive"]]
     pos_classes = [c.name for c in spec.classes if c.positive]
     groups = {c: [r for r in results if r["class"] == c] for c in pos_classes}
@@ -571,11 +605,12 @@ def score(results: list[dict], spec: CampaignSpec) -> dict:
         for g, runs in groups.items():
             if not runs or len(s_neg) == 0:
                 continue
-            sp = [_run_score(r, d.name) for r in runs]
+            sp = [_run_score(r, d.name, tol) for r in runs]
             s_pos = np.array([s for s, _ in sp])
+            s_any = np.array([_run_score(r, d.name)[0] for r in runs])
             fpr, tpr, thr = scoring.roc(_clip(s_pos), _clip(s_neg))
             op = scoring.pd_at_pfa(_clip(s_pos), _clip(s_neg), spec.pfa)
-            delays, ferr = [], []
+            delays = []
             for r, (s, ds) in zip(runs, sp):
                 if not s > op["threshold"]:
                     continue
@@ -583,14 +618,14 @@ def score(results: list[dict], spec: CampaignSpec) -> dict:
                                             op["threshold"], r["onset_s"] if r["onset_s"] is not None else -math.inf)
                 if tc is not None:
                     delays.append(tc - (r["onset_s"] or 0.0))
-                    first = next(x for x in ds if x["t_s"] == tc)
-                    truth = [f["truth_freq_hz"] for f in r["faults"] if f.get("truth_freq_hz")]
-                    if first.get("freq_hz") is not None and truth:
-                        ferr.append(min(abs(first["freq_hz"] - f) for f in truth))
+            answers = [_answer(r, d.name) for r in runs]
             per[g] = {"n_pos": len(runs), "n_neg": int(len(s_neg)),
                       "auc": scoring.auc(_clip(s_pos), _clip(s_neg)),
+                      "auc_any_frequency": scoring.auc(_clip(s_any), _clip(s_neg)),
                       "pd_at_pfa": op["pd"], "pfa": op["pfa"], "threshold": op["threshold"],
-                      "delay_s": scoring.summary(delays), "freq_error_hz": scoring.summary(ferr),
+                      "delay_s": scoring.summary(delays),
+                      "freq_error_hz": scoring.summary([e for e, _ in answers]),
+                      "freq_checked": float(np.mean([c for _, c in answers])),
                       "roc": {"fpr": fpr.tolist(), "tpr": tpr.tolist(),
                               "threshold": [float(x) if math.isfinite(x) else None for x in thr]},
                       "scores_pos": s_pos.tolist(), "scores_neg": s_neg.tolist()}
@@ -620,25 +655,30 @@ def write_outputs(out: Path, results: list[dict], doc: dict, spec: CampaignSpec)
     _write_json(paths[0], doc)
     with open(paths[1], "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["detector", "class", "n_pos", "n_neg", "auc", "pfa_target", "pfa", "pd_at_pfa", "threshold",
-                    "delay_median_s", "delay_p90_s", "freq_error_median_hz"])
+        w.writerow(["detector", "class", "n_pos", "n_neg", "auc", "auc_any_frequency", "freq_tolerance",
+                    "pfa_target", "pfa", "pd_at_pfa", "threshold", "delay_median_s", "delay_p90_s",
+                    "freq_error_median_hz"])
         for dn, per in doc["detectors"].items():
             for g, s in per.items():
-                w.writerow([dn, g, s["n_pos"], s["n_neg"], _f(s["auc"]), spec.pfa, _f(s["pfa"]), _f(s["pd_at_pfa"]),
+                w.writerow([dn, g, s["n_pos"], s["n_neg"], _f(s["auc"]), _f(s["auc_any_frequency"]),
+                            spec.freq_tolerance, spec.pfa, _f(s["pfa"]), _f(s["pd_at_pfa"]),
                             _f(s["threshold"]), _f(s["delay_s"]["median"]), _f(s["delay_s"]["p90"]),
                             _f(s["freq_error_hz"]["median"])])
     with open(paths[2], "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["run_id", "class", "positive", "faults", "severity", "onset_s", "seed", "rpm", "noise_scale",
-                    "detector", "score", "t_first_s", "freq_hz", "channel", "truth_freq_hz", "wall_s"])
+                    "detector", "score", "score_any_frequency", "t_first_s", "freq_hz", "channel", "truth_freq_hz",
+                    "wall_s"])
         for r in results:
             for d in spec.detectors:
-                s, ds = _run_score(r, d.name)
+                s_any, ds = _run_score(r, d.name)
+                s = _run_score(r, d.name, spec.freq_tolerance)[0]
                 best = max(ds, key=lambda x: x["score"]) if ds else {}
                 w.writerow([r["run_id"], r["class"], int(r["positive"]), ";".join(x["label"] for x in r["faults"]),
                             ";".join(f"{x['severity']:.6g}" for x in r["faults"]), _f(r.get("onset_s")),
                             r["scenario"]["seed"], _f(r["rpm_mean"]), _f(r["scenario"]["noise"]["scale"]), d.name,
-                            _f(s), _f(ds[0]["t_s"] if ds else None), _f(best.get("freq_hz")), best.get("channel"),
+                            _f(s), _f(s_any), _f(ds[0]["t_s"] if ds else None), _f(best.get("freq_hz")),
+                            best.get("channel"),
                             ";".join(_f(x["truth_freq_hz"]) for x in r["faults"]), _f(r.get("wall_s"))])
     paths += plot_roc(out, doc)
     return paths
@@ -688,13 +728,16 @@ def _safe(name: str) -> str:
 
 
 def format_table(doc: dict) -> str:
-    lines = [f"{'detector':18s} {'class':18s} {'runs':>9s} {'AUC':>6s} {'P_D':>6s} {'@P_FA':>6s} "
+    lines = [f"AUC: a detection of a fault with a frequency counts within ±{100 * doc.get('freq_tolerance', 0.02):g} % "
+             f"of it; AUC any f: without that check; f err: median |f − truth| of each faulty run's strongest detection",
+             f"{'detector':18s} {'class':18s} {'runs':>9s} {'AUC':>6s} {'AUC any f':>9s} {'P_D':>6s} {'@P_FA':>6s} "
              f"{'delay (s)':>9s} {'f err (Hz)':>10s}"]
     for dn, per in doc["detectors"].items():
         for g, s in per.items():
             dl = s["delay_s"]["median"]
             fe = s["freq_error_hz"]["median"]
-            lines.append(f"{dn:18s} {g:18s} {s['n_pos']:4d}/{s['n_neg']:<4d} {s['auc']:6.3f} {s['pd_at_pfa']:6.2f} "
+            lines.append(f"{dn:18s} {g:18s} {s['n_pos']:4d}/{s['n_neg']:<4d} {s['auc']:6.3f} "
+                         f"{s['auc_any_frequency']:9.3f} {s['pd_at_pfa']:6.2f} "
                          f"{s['pfa']:6.2f} {('—' if dl is None else f'{dl:.2f}'):>9s} "
                          f"{('—' if fe is None else f'{fe:.1f}'):>10s}")
     return "\n".join(lines)

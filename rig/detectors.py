@@ -53,7 +53,7 @@ import numpy as np
 from scipy import signal
 
 from . import detect, dsp
-from .detect import DetectParams, analyse_window
+from .detect import DetectParams
 
 STATOR_PICKUPS = ("frame3_v", "frame3_h", "support3_v", "support3_h")
 PROBES = ("disk1_v", "disk1_h", "disk2_v", "disk2_h")
@@ -193,18 +193,14 @@ def fm_margin(x, fs: float, f_r, angle_rad, params: DetectParams
               ) -> tuple[float, float, float | None, bool]:
     """(margin of the f_M line dB, margin of the better f_M ± f_r dB, f_M Hz, detected) of
     one window: see the module docstring."""
-    r = analyse_window(x, fs, f_r, angle_rad=angle_rad, params=params)
+    fr = detect.prepare(x, fs, f_r, angle_rad=angle_rad, params=params)
+    r = detect._analyse(fr, params)
     if r["f_m_hz"] is not None:
         sb = [s for s in r["sidebands"] if abs(s["k"]) == 1 and not s["on_locked_line"]]
         m_sb = max((s["snr_db"] for s in sb), default=-60.0) - r["threshold_sideband_db"]
         return r["snr_f_m_db"] - r["threshold_db"], m_sb, r["f_m_hz"], bool(r["detected"])
     # no line over T_line: the strongest unlocked bin of the band, with its sidebands
-    fr = detect._Frame(x, fs, f_r, angle_rad, params)
-    f = np.arange(len(fr.amp)) * fr.df
-    lo, hi = params.band_hz
-    sel = (f >= lo) & (f <= (0.45 * fs if hi is None else min(hi, 0.5 * fs))) & ~detect._in_zones(f, fr.zones)
-    sel[:3] = False
-    sel[-3:] = False
+    sel = detect._search_mask(fr, detect._band(fr, params))
     if not sel.any():
         return -math.inf, -math.inf, None, False
     enbw = dsp.enbw_bins(params.window, len(fr.xw))

@@ -80,13 +80,31 @@ def test_campaign_runs_scores_and_resumes(spec_file, tmp_path):
     runs = sorted((out / "runs").glob("*.json"))
     assert len(runs) == 4
     r = json.loads(runs[0].read_text())
-    assert r["faults"][0]["type"] == "clearance" and r["faults"][0]["truth_freq_hz"] == pytest.approx(338, abs=3)
+    from sim.faults import stator_mode_hz
+
+    assert r["faults"][0]["type"] == "clearance"          # its truth: the model's 3# Frame mode at the run's speed
+    assert r["faults"][0]["truth_freq_hz"] == pytest.approx(stator_mode_hz(cfg, r["rpm_mean"]), abs=0.01)
     assert {d for d in r["detections"]} == {"fm_sideband", "crest"}
     assert all(d["t_s"] > 0 for d in r["detections"]["crest"])
     for name in ("scores.json", "scores.csv", "runs.csv", "roc_fm_sideband.png", "roc_crest.png"):
         assert (out / name).stat().st_size > 0, name
     s = doc["detectors"]["fm_sideband"]["clearance"]
-    assert s["n_pos"] == 2 and s["n_neg"] == 2 and 0.0 <= s["auc"] <= 1.0
+    assert s["n_pos"] == 2 and s["n_neg"] == 2
+    # the documented rule, applied here to the runs' own records: a faulty run scores its best
+    # detection within 2 % of the truth's frequency (after onset), a healthy run its best
+    from rig import scoring
+
+    recs = [json.loads(p.read_text()) for p in runs]
+    def run_score(r):
+        ds = r["detections"]["fm_sideband"]
+        if r["positive"]:
+            f0 = r["faults"][0]["truth_freq_hz"]
+            ds = [d for d in ds if d["freq_hz"] is not None and abs(d["freq_hz"] - f0) <= 0.02 * f0]
+        return max((d["score"] for d in ds), default=-1e300)
+    pos = [run_score(r) for r in recs if r["positive"]]
+    neg = [run_score(r) for r in recs if not r["positive"]]
+    assert s["auc"] == pytest.approx(scoring.auc(pos, neg))
+    assert s["auc_any_frequency"] >= s["auc"]
     assert doc1["runs"] == 1
     logs.clear()
     again = run_campaign(load_spec(spec_file), cfg, out, workers=1, log=logs.append)
@@ -133,19 +151,36 @@ def test_dask_backend_on_a_local_cluster(spec_file, tmp_path):
     assert doc["detectors"] == local["detectors"]                      # same runs, same scores
 
 
-@pytest.mark.slow
-def test_clearance_fault_auc_at_least_0_95(tmp_path):
-    """Issue target: the built-in f_M sideband rule separates the documented clearance fault
-    from healthy runs with AUC ≥ 0.95 at the default noise. The shipped campaign with 20 + 20
-    of its 40 + 40 runs (same draws; ≈ 30 s on 2 cores); README reports all 80."""
+@pytest.fixture(scope="module")
+def clearance_roc(tmp_path_factory):
+    """The shipped clearance campaign with 20 + 20 of its 40 + 40 runs (same draws; ≈ 15 s
+    on 2 cores); docs/faults.md reports all 80."""
     import dataclasses
 
     spec = load_spec(ROOT / "examples/campaigns/clearance_roc.toml")
     spec = dataclasses.replace(spec, classes=[dataclasses.replace(c, runs=20) for c in spec.classes])
-    doc = run_campaign(spec, load_config(), tmp_path / "roc", workers=2, log=lambda m: None)
+    doc = run_campaign(spec, load_config(), tmp_path_factory.mktemp("roc") / "roc", workers=2, log=lambda m: None)
     assert doc["errors"] == 0
-    s = doc["detectors"]["fm_sideband"]["clearance 0.2 mm"]
-    assert s["n_pos"] == 20 and s["n_neg"] == 20
-    assert s["auc"] >= 0.95
-    line = doc["detectors"]["fm_line"]["clearance 0.2 mm"]
-    assert line["auc"] >= 0.95 and line["freq_error_hz"]["median"] < 10.0   # the 3# Frame line
+    return {name: d["clearance 0.2 mm"] for name, d in doc["detectors"].items()}
+
+
+@pytest.mark.slow
+def test_clearance_fault_the_f_m_line_is_the_frame_mode(clearance_roc):
+    """The rule's first stage finds the 3# Frame line: its strongest detection in a faulty
+    run lies a few Hz from the model's frame mode (median), and it separates the runs."""
+    line = clearance_roc["fm_line"]
+    assert line["n_pos"] == 20 and line["n_neg"] == 20
+    assert line["freq_error_hz"]["median"] < 10.0 and line["auc_any_frequency"] >= 0.95
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="issue target, measured on the 80 runs: the f_M ± f_r rule's AUC 0.074 at the frame "
+                          "mode (± 2 %), 0.978 at any frequency, median |f_M error| 167 Hz: its best margin "
+                          "in a faulty run is another non-synchronous family (docs/faults.md)")
+def test_clearance_fault_auc_at_least_0_95_at_the_frame_mode(clearance_roc):
+    """Issue target: the built-in f_M ± f_r rule separates the documented clearance fault
+    from healthy runs with AUC ≥ 0.95 when a detection counts only at the frame mode
+    (± 2 %), with a median |f_M error| ≤ 3 Hz."""
+    s = clearance_roc["fm_sideband"]
+    assert s["auc"] >= 0.95 and s["freq_error_hz"]["median"] <= 3.0

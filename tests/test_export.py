@@ -138,8 +138,11 @@ def _plain(path):
 
 
 def test_recover_writes_a_finished_indexed_file_with_everything_before_the_cut(tmp_path):
+    from test_log_damage import _reference
+
     src = _write(tmp_path / "a.mcap", 60, chunk_bytes=30_000)
     orig, ometa, profile = _plain(src)
+    _, chunks = _reference(src)
     raw = src.read_bytes()
     rng = random.Random(7)
     for cut in sorted(rng.sample(range(len(raw) // 10, len(raw)), 12)):
@@ -147,7 +150,9 @@ def test_recover_writes_a_finished_indexed_file_with_everything_before_the_cut(t
         cutp.write_bytes(raw[:cut])
         report = recover(cutp, tmp_path / "fixed.mcap")
         got, gmeta, gprofile = _plain(tmp_path / "fixed.mcap")
-        assert got == orig[:len(got)] and len(got) == report.messages
+        before = sum(n for end, n in chunks if end <= cut)          # the messages of whole chunks
+        assert before > 0 or cut < chunks[0][0]
+        assert got == orig[:len(got)] and len(got) == report.messages and len(got) >= before, (cut, len(got), before)
         assert gmeta == ometa and gprofile == profile == "rig.v1"
     with pytest.raises(ValueError, match="OUT is IN"):
         recover(src, src)
