@@ -44,7 +44,9 @@ fault is scored against all healthy runs pooled.
 Output in DIR: ``campaign.json`` (the spec and its hash), ``runs/<run>.json`` (each run:
 scenario, truth, detections), ``runs.csv`` (a row per run and detector), ``scores.json``
 and ``scores.csv`` (per detector and fault class: AUC, the whole ROC, P_D at ``pfa``,
-delays after onset, frequency errors), ``roc_<detector>.png``.
+delays after onset, frequency errors), ``roc_<detector>.png``. A run's result is written
+when it finishes (atomically), so an interrupted campaign resumes where it stopped (run the
+same command again); a changed spec in the same DIR is refused.
 
 Scores are frequency-aware (a localisation ROC): for a fault whose truth has a frequency
 (``truth_freq_hz``: the clearance's is the rig model's 3# Frame mode at the run's speed,
@@ -53,9 +55,7 @@ lies within ``freq_tolerance`` (relative) of it; a detection at another frequenc
 miss, and a run with nothing but misses ranks below every healthy run. Detections without
 a frequency are not checked (``freq_checked`` says what share of the scoring detections
 had one). ``auc_any_frequency`` is the AUC without the check; ``freq_error_hz``
-summarises, over the positive runs, |f − truth| of each run's strongest detection. A run's result is written
-when it finishes (atomically), so an interrupted campaign resumes where it stopped (run the
-same command again); a changed spec in the same DIR is refused.
+summarises, over the positive runs, |f − truth| of each run's strongest detection.
 
 Backends: a local process pool (``--workers N``, default 2; 1 runs in this process) or Dask
 distributed (``--backend dask``: a LocalCluster of N workers, or the scheduler at

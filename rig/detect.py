@@ -1,23 +1,26 @@
-"""Detector of a line not locked to speed (the stator-mode line f_M) and of its combination
-frequencies f_M ± k·f_r, on one window of one channel: :func:`analyse_window`.
+"""One window of one channel: its spectrum, floor and candidate lines not locked to speed,
+the measurements at a given f_M and f_M ± k·f_r (read along the shaft angle during a ramp),
+the speed-locked orders present, and the one-window detector :func:`analyse_window`. The
+run-level identification that decides f_M over all windows is rig.lines.
 
-How a line is told from speed-locked lines:
+How a line is told from speed-locked lines in one window:
 
 - orders n·f_r (and, with ``locked_orders``, the families m + j·o of other speed-locked
-  orders, e.g. the roller pass Z·f_c/f_r of a rolling bearing) are never taken as f_M: a
-  line within ``tol_bins`` (plus the speed sweep in the window) of one is that line; nor is
-  a peak that window leakage of a stronger neighbour could make;
-- during a ramp a candidate is also compared with the same window tracked along the shaft
-  angle: a speed-locked line is sharper (larger) in the order domain, a fixed-frequency
-  line in the frequency domain;
-- across windows (``track_f_m``), a line whose frequency follows speed is flagged.
+  orders, e.g. the roller pass Z·f_c/f_r of a rolling bearing) are never taken as f_M where
+  the window sweeps less than 2 bins (:meth:`_Frame.slow`): a line within ``tol_bins`` plus
+  the sweep of one is that line; nor is a peak that window leakage of a stronger neighbour
+  could make;
+- where the window sweeps more, a candidate is compared with the same window resampled at
+  equal shaft angles: a speed-locked line is sharper (larger) in the order domain, a
+  fixed-frequency line in the frequency domain;
+- in a fast sweep the floor is taken between the plateaus of the orders present.
+
+Of a family f_M + j·f_r the carrier is the member whose ± f_r partners both exist
+(:func:`carrier`): strong modulation never makes a sideband f_M.
 
 The floor is never taken lower than ``dynamic_range_db`` (100 dB) below the largest line of
 the window, as a DAQ's dynamic range would: without it, noise-free simulator output shows
 femtometre lines that no transducer would.
-
-Where f_M sits within the resolution of a speed-locked line, every f_M ± k·f_r sits on one
-too: such windows are ``ambiguous`` (no decision), known from the track of f_M.
 
 False-alarm rate. The floor is the median of the bin powers in blocks of ``floor_bins``
 divided by ln 2 (the mean of an exponential variable, which a windowed periodogram bin of
@@ -26,10 +29,10 @@ true floor with probability e^(−T); the line threshold solves M·P(bin > T·fl
 the M bins searched, P including the scatter of the block median (:func:`threshold`; for a
 floor known exactly T = ln(M/pfa)), so by the union bound P(a noise-only window reports a
 line) ≤ ``pfa``. A sideband, searched over 3 bins at its predicted place, must exceed the
-threshold of M = 3 and ``pfa_sideband``. So
+threshold of M = 3 and ``pfa_sideband``. So for :func:`analyse_window`
 P(detected | noise) ≤ pfa·(1 − (1 − pfa_sideband)²) ≈ 2·pfa·pfa_sideband: 2·10⁻⁶ per window
-and channel with the defaults. ``tests/test_detect.py`` measures both rates on white and on
-coloured noise. "Noise" means a floor that changes slowly over a block: narrowband noise (a
+and channel with the defaults; averages of k windows use :func:`threshold_mean`.
+``tests/test_detect.py`` measures the rates on white and on coloured noise. "Noise" means a floor that changes slowly over a block: narrowband noise (a
 lightly damped mode excited by broadband forces, as the simulator's 3# Frame mode under
 chaotic impacts) stands out of the floor like a line, and is reported as one.
 """
@@ -122,7 +125,6 @@ class _Frame:
         least = np.float32(power[2:].max(initial=0.0) * 10.0 ** (-p.dynamic_range_db / 10.0))
         self.floor = np.maximum(_floor(power, p.floor_bins), least)
         self.snr = power / self.floor
-        self.e1 = _phasor(angle)                 # e^{-jθ}: the order phasor
         self.orders = _locked(p.locked_orders, p.locked_combinations, int(0.5 * fs / self.fr_lo) + 2)
         half = p.tol_bins * self.df
         self.zones = (self.orders * self.fr_lo - half, self.orders * self.fr_hi + half)
@@ -136,6 +138,11 @@ class _Frame:
                 swept = _in_zones(self.freqs, (act * self.fr_lo - half, act * self.fr_hi + half))
                 self.floor = np.maximum(_floor(power, p.floor_bins, exclude=swept), least)
                 self.snr = power / self.floor
+
+    @functools.cached_property
+    def e1(self) -> np.ndarray:
+        """e^{-jθ}: the order phasor."""
+        return _phasor(self.angle)
 
     @functools.cached_property
     def freqs(self) -> np.ndarray:
@@ -281,15 +288,28 @@ def _leakage(fr: _Frame, i: int, span: int = 40) -> bool:
 
 def leakage(amp: np.ndarray, i: int, span: int = 40) -> bool:
     """:func:`_leakage` on an amplitude spectrum (e.g. the root of an averaged power one)."""
-    lo, hi = max(i - span, 1), min(i + span + 1, len(amp) - 1)
-    d = np.abs(np.arange(lo, hi) - i).astype(float)
-    far = d >= 2.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        env = np.where(far, 1.0 / (np.pi * d * np.abs(d * d - 1.0)),
-                       np.abs(np.sinc(d) / np.where(d == 1.0, 1.0, 1.0 - d * d)))
+    return bool(leakage_at(amp, np.array([i]), span)[0])
+
+
+def leakage_at(amp: np.ndarray, idx, span: int = 40) -> np.ndarray:
+    """:func:`leakage` of each bin of ``idx`` at once."""
+    idx = np.asarray(idx, int)
+    offs = idx[:, None] + np.arange(-span, span + 1)
+    valid = (offs >= 1) & (offs <= len(amp) - 2)
+    near = np.where(valid, amp[np.clip(offs, 0, len(amp) - 1)], 0.0)
+    return np.max(near * _leak_envelope(span), axis=1) * 2.0 > amp[idx]
+
+
+@functools.lru_cache(maxsize=4)
+def _leak_envelope(span: int) -> np.ndarray:
+    """What a line can leak d bins away, relative to it (Hann): ½ next to it, the sidelobe
+    envelope 1/(π·d·(d² − 1)) beyond, 0 at d = 0."""
+    d = np.abs(np.arange(-span, span + 1)).astype(float)
+    with np.errstate(divide="ignore"):
+        env = np.where(d >= 2.0, 1.0 / (np.pi * d * np.abs(d * d - 1.0)), 0.0)
     env[d == 1.0] = 0.5
-    env[d == 0.0] = 0.0
-    return bool(np.max(amp[lo:hi] * env) * 2.0 > amp[i])
+    env.setflags(write=False)
+    return env
 
 
 def local_maxima(amp: np.ndarray) -> np.ndarray:
@@ -391,11 +411,14 @@ def _lines(fr: _Frame, band: tuple[float, float], t_snr: float, max_n: int) -> l
     cand = cand[np.argsort(snr[cand])[::-1]][: 4 * max_n]
     if cand.size == 0:
         return []
+    cand = cand[~leakage_at(fr.amp, cand)]
+    if cand.size == 0:
+        return []
     delta, amps = dsp._refine(fr.amp, cand, fr.window, len(fr.xw), len(fr.xw))
     out = []
     for i, d, a in zip(cand, delta, amps):
         f_c = float((i + d) * fr.df)
-        if _locked_at(fr, f_c) or _leakage(fr, int(i)) or _order_sharper(fr, f_c, float(a)):
+        if _locked_at(fr, f_c) or _order_sharper(fr, f_c, float(a)):
             continue
         out.append((f_c, float(a), float(snr[i])))
         if len(out) == max_n:
@@ -475,6 +498,7 @@ def _rdot(a: np.ndarray, c: np.ndarray) -> complex:
     return complex((a * c).sum())
 
 
+@functools.lru_cache(maxsize=1024)
 def threshold(m: int, pfa: float, floor_bins: int, enbw_bins: float = 1.5) -> float:
     """Power ratio T over the estimated floor that one of m noise bins exceeds with
     probability pfa (union bound), with the floor's own scatter included.
@@ -619,14 +643,17 @@ def window_lines(fr: _Frame, p: DetectParams, *, max_lines: int = 16) -> dict:
     """A window's part of the run-level identification (rig.lines): speed, 1X/2X, and its
     candidate lines (:func:`_lines`) over the threshold that one noise bin of the band
     exceeds per window (:func:`threshold` at pfa = 1): ``lines`` an (n, 3) array of
-    frequency (Hz), amplitude and SNR (power/floor), strongest first."""
+    frequency (Hz), amplitude and SNR (power/floor), strongest first; ``active_orders``: the
+    window's speed-locked orders present (:func:`active_orders`)."""
     out = _base(fr)
     band = _band(fr, p)
     sel = _search_mask(fr, band)
     t = threshold(max(int(sel.sum()), 1), 1.0, p.floor_bins, dsp.enbw_bins(p.window, len(fr.xw)))
     lines = _lines(fr, band, t, max_lines) if sel.any() else []
+    enbw = dsp.enbw_bins(p.window, len(fr.xw))
     out.update(f_r_lo=fr.fr_lo, f_r_hi=fr.fr_hi, df_hz=fr.df, bins_searched=int(sel.sum()),
-               enbw_bins=dsp.enbw_bins(p.window, len(fr.xw)), lines=np.array(lines, float).reshape(-1, 3))
+               enbw_bins=enbw, lines=np.array(lines, float).reshape(-1, 3),
+               active_orders=active_orders(fr, fr.orders, threshold(3, p.pfa_sideband, p.floor_bins, enbw)))
     return out
 
 
@@ -635,13 +662,29 @@ def measure_at(fr: _Frame, f0_hz: float, k_max: int) -> dict:
     and on the paths f0 + k·f_r(t), |k| ≤ k_max, each (frequency, amplitude, SNR, SNR on
     the path) (:func:`_path`), and whether the bin at f0 could be window leakage of a
     stronger neighbour (``leak``)."""
+    ks = [0] + [k for j in range(1, k_max + 1) for k in (-j, j)
+                if 3 * fr.df < f0_hz + k * fr.fr < 0.5 * fr.fs - 3 * fr.df]
+    still = [k for k in ks if abs(k) * (fr.fr_hi - fr.fr_lo) <= fr.df]
+    got = dict(zip(still, _fft_paths(fr, f0_hz, still)))
+    got.update({k: _path(fr, f0_hz, k) for k in ks if k not in got})
     i = int(round(f0_hz / fr.df))
     top = i - 1 + int(np.argmax(fr.amp[i - 1: i + 2]))
-    out = {"line": _path(fr, f0_hz, 0), "leak": _leakage(fr, top), "sb": {}}
-    for k in (k for j in range(1, k_max + 1) for k in (-j, j)):
-        if 3 * fr.df < f0_hz + k * fr.fr < 0.5 * fr.fs - 3 * fr.df:
-            out["sb"][k] = _path(fr, f0_hz, k)
-    return out
+    return {"line": got[0], "leak": _leakage(fr, top), "sb": {k: got[k] for k in ks if k}}
+
+
+def _fft_paths(fr: _Frame, f0_hz: float, ks) -> list[tuple[float, float, float, tuple[float, float]]]:
+    """:func:`_path` of the paths f0 + k·f_r that move less than a bin, all at once."""
+    if not ks:
+        return []
+    f_c = f0_hz + np.asarray(ks, float) * fr.fr
+    i = np.rint(f_c / fr.df).astype(int)
+    three = np.stack([fr.amp[i - 1], fr.amp[i], fr.amp[i + 1]])
+    j = i - 1 + three.argmax(axis=0)
+    delta, a = dsp._refine(fr.amp, j, fr.window, len(fr.xw), len(fr.xw))
+    lo = (f_c / fr.df).astype(int)
+    snr = fr.snr
+    return [(float((jj + d) * fr.df), float(aa), float(snr[jj]), (float(snr[b]), float(snr[b + 1])))
+            for jj, d, aa, b in zip(j, delta, a, lo)]
 
 
 def active_orders(fr: _Frame, orders: np.ndarray, t_snr: float) -> np.ndarray:
@@ -666,5 +709,5 @@ def active_orders(fr: _Frame, orders: np.ndarray, t_snr: float) -> np.ndarray:
         top = i - 1 + three.argmax(axis=0)
         hit = np.nonzero(a * a > t_snr * floor[sel])[0]
         # a skirt of a stronger line (leakage) is not the order's own line
-        out += [o[sel][h] for h in hit if not leakage(amp, int(top[h]))]
+        out += list(o[sel][hit[~leakage_at(amp, top[hit])]])
     return np.sort(np.array(out, float))

@@ -18,10 +18,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import detect, dsp, wire
+from . import detect, wire
 from . import wire_pb2 as pb
 from .detect import DetectParams
-from .diagnose import run_orders
 from .dsp import shaft_angle
 from .lines import RunLines, SteadyAverage
 
@@ -214,10 +213,8 @@ class LiveAnalyzer:
             run.forget_before(t_end - self.history_s)
         named = () if self._verdict is None or self._verdict[1]["f0_hz"] is None else (self._verdict[1]["f0_hz"],)
         carriers = run.carriers(keep=named)
-        orders = run_orders(p, c.fs, fr.fr_lo)
-        t_act = detect.threshold(3, p.pfa_sideband, p.floor_bins, dsp.enbw_bins(p.window, len(x)))
         run.add_measurements(name, j, {f0: detect.measure_at(fr, f0, p.k_max) for f0 in carriers},
-                             detect.active_orders(fr, orders, t_act))
+                             w["active_orders"])
         if self._verdict is None or self._verdict[0] != t_end:
             self._verdict = (t_end, run.verdict(look_ahead=False))
         f0 = self._verdict[1]["f0_hz"]

@@ -255,18 +255,20 @@ def _pass1(x, fs: float, f_r, angle, spans, params: DetectParams) -> tuple[list[
     return out, averaged + avg.close()
 
 
-def _pass2(x, fs: float, f_r, angle, spans, params: DetectParams, carriers, orders) -> list[tuple[dict, np.ndarray]]:
-    """Each window measured at the carriers (rig.detect.measure_at) and the speed-locked
-    orders present in it (rig.detect.active_orders)."""
+def _pass2(x, fs: float, f_r, angle, spans, params: DetectParams, carriers, learned) -> list[tuple[dict, np.ndarray]]:
+    """Each window measured at the carriers (rig.detect.measure_at), and the orders of the
+    ``learned`` families present in it (rig.detect.active_orders; pass 1 read the others)."""
     out = []
-    t_act = None
+    lp = replace(params, locked_orders=tuple(learned))
     for i0, i1 in spans:
         fr = detect.prepare(x[i0:i1], fs, f_r[i0:i1], angle_rad=angle[i0:i1], params=params)
-        if t_act is None:
-            t_act = detect.threshold(3, params.pfa_sideband, params.floor_bins,
-                                     dsp.enbw_bins(params.window, i1 - i0))
-        out.append(({f0: detect.measure_at(fr, f0, params.k_max) for f0 in carriers},
-                    detect.active_orders(fr, orders, t_act)))
+        act = np.zeros(0)
+        if learned:
+            orders = run_orders(lp, fs, fr.fr_lo)
+            orders = orders[np.abs(orders - np.round(orders)) > 1e-9]     # the integers: read in pass 1
+            act = detect.active_orders(fr, orders, detect.threshold(3, params.pfa_sideband, params.floor_bins,
+                                                                    dsp.enbw_bins(params.window, i1 - i0)))
+        out.append(({f0: detect.measure_at(fr, f0, params.k_max) for f0 in carriers}, act))
     return out
 
 
@@ -302,14 +304,13 @@ def analyse_run(chans: dict, fs: float, f_r, angle, *, window_s: float = 1.0,
             learned = run.learned()
             p2 = replace(params, locked_orders=tuple(params.locked_orders) + learned)
             carriers = run.carriers(extra=(float(f_m_hz),) if f_m_hz is not None else ())
-            f_r_min = min(float(np.min(f_r[i0:i1])) for i0, i1 in spans)
-            orders = run_orders(p2, fs, f_r_min)
-            second = dict(run_map(_job2, [(name, p2, carriers, orders) for name in names]))
+            second = dict(run_map(_job2, [(name, p2, carriers, learned) for name in names]))
     finally:
         _SHARED.clear()
     for name in names:
+        ws = first[name][0]
         for j, (meas, act) in enumerate(second[name]):
-            run.add_measurements(name, j, meas, act)
+            run.add_measurements(name, j, meas, np.concatenate([ws[j]["active_orders"], act]))
     v = run.verdict(f_m_hz=f_m_hz)
     f0 = v["f0_hz"]
     families = {name: run.families(name, v) for name in names}
@@ -329,9 +330,9 @@ def _job1(args) -> tuple[str, tuple]:
 
 
 def _job2(args) -> tuple[str, list]:
-    name, params, carriers, orders = args
+    name, params, carriers, learned = args
     g = _SHARED
-    return name, _pass2(g["chans"][name], g["fs"], g["f_r"], g["angle"], g["spans"], params, carriers, orders)
+    return name, _pass2(g["chans"][name], g["fs"], g["f_r"], g["angle"], g["spans"], params, carriers, learned)
 
 
 @contextlib.contextmanager

@@ -83,9 +83,13 @@ class Track:
         faster is sharper in the order domain and no candidate, unless it moves less than 2
         bins a window) and a bin; a longer one moves by its slope."""
         df_r = abs(f_r_hz - self.f_r[-1])
-        if len(self.f) >= 2 and np.ptp(self.f_r[-6:]) > 1e-9:
-            b = float(np.polyfit(self.f_r[-6:], self.f[-6:], 1)[0])
-            return self.f[-1] + b * (f_r_hz - self.f_r[-1]), TOL_BINS * df + (0.2 + 0.2 * abs(b)) * df_r
+        if len(self.f) >= 2:
+            x, y = self.f_r[-6:], self.f[-6:]
+            mx, my = sum(x) / len(x), sum(y) / len(y)
+            sxx = sum((a - mx) ** 2 for a in x)
+            if sxx > 1e-18:
+                b = sum((a - mx) * (c - my) for a, c in zip(x, y)) / sxx
+                return self.f[-1] + b * (f_r_hz - self.f_r[-1]), TOL_BINS * df + (0.2 + 0.2 * abs(b)) * df_r
         return self.f[-1], (TOL_BINS + 1.0) * df + 1.1 * df_r
 
 
@@ -408,19 +412,23 @@ def masked_paths(f0: float, ks, windows: dict[int, dict], active: dict[int, froz
     near = sorted(set().union(*(active[i] for i in near_j))) if near_j else []
     if not near:
         return out
+    near = np.asarray(near, float)
     df = windows[j]["df_hz"]
     own = active.get(j, frozenset())
+    others = [i for i in near_j if i != j]
+    lo_i = np.array([windows[i]["f_r_lo"] for i in others])
+    hi_i = np.array([windows[i]["f_r_hi"] for i in others])
 
-    def crosses(q: float, wi: dict, half: float) -> bool:
-        a, b = sorted((q * wi["f_r_lo"], q * wi["f_r_hi"]))
-        return a - half <= f0 <= b + half
+    def crosses(q, lo, hi, half):
+        """Is f0 in the zone of relative order q (array) over the speed range lo..hi?"""
+        a, b = np.minimum(q * lo, q * hi), np.maximum(q * lo, q * hi)
+        return (a - half <= f0) & (f0 <= b + half)
 
     for k in ks:
-        for o in near:
-            if not crosses(o - k, windows[j], tol_bins * df):
-                continue
-            votes = [o in active[i] for i in near_j
-                     if i != j and not crosses(o - k, windows[i], (tol_bins + AWAY_BINS) * df)]
+        hit = near[crosses(near - k, windows[j]["f_r_lo"], windows[j]["f_r_hi"], tol_bins * df)]
+        for o in hit:
+            away = ~crosses(o - k, lo_i, hi_i, (tol_bins + AWAY_BINS) * df)
+            votes = [o in active[i] for i, a in zip(others, away) if a]
             if (sum(votes) * 3 >= len(votes)) if votes else (o in own):
                 out[k] = True
                 break
@@ -631,10 +639,14 @@ class RunLines(_Report):
                  ) -> list[float]:
         """The fixed lines (all channels, merged within TOL_BINS) to measure in every window,
         the strongest ``max_n`` by their tracks' evidence, ``extra`` (a given f_M) and
-        ``keep`` (measured on as well: a live analyser's f_M so far)."""
+        ``keep`` (measured on as well: a live analyser's f_M so far). Outside a steady run
+        only stator lines: nothing else can be named there."""
         cands = []
+        steady = self.steady_run()
         for name, c in self.ch.items():
             for i in self._fixed(name):
+                if not steady and self.infos(name)[i]["kind"] != "stator line":
+                    continue
                 tr = c.tracker.tracks[i]
                 cands.append({"f0": float(np.median(tr.f)), "evidence": _evidence(tr),
                               "kind": self.infos(name)[i]["kind"], "channel": name,
@@ -662,6 +674,11 @@ class RunLines(_Report):
                 out.append({"f0": float(f), "evidence": 0.0, "kinds": {}, "spans": {}})
         self._carriers = out
         return [e["f0"] for e in out]
+
+    def steady_run(self) -> bool:
+        """Does the speed of all windows stay within STEADY_RUN (relative)?"""
+        f_r = [w["f_r_hz"] for c in self.ch.values() for w in c.windows.values()]
+        return not f_r or max(f_r) <= (1.0 + STEADY_RUN) * min(f_r)
 
     # ------------------------------------------------------------ pass 2
     def add_measurements(self, channel: str, j: int, meas: dict[float, dict], active) -> None:
@@ -743,7 +760,7 @@ class RunLines(_Report):
         if not all_w:
             return {"f_m_hz": None, "kind": None, "provisional": False, "carriers": [], "steady_run": True}
         f_r = np.array([w["f_r_hz"] for w in all_w])
-        steady_run = bool(f_r.max() <= (1.0 + STEADY_RUN) * f_r.min())
+        steady_run = self.steady_run()
         f_r_run = float(np.median(f_r))
         df = min(c.tracker.df for c in self.ch.values() if c.tracker is not None)
         tol = TOL_BINS * df
