@@ -644,16 +644,18 @@ def window_lines(fr: _Frame, p: DetectParams, *, max_lines: int = 16) -> dict:
     candidate lines (:func:`_lines`) over the threshold that one noise bin of the band
     exceeds per window (:func:`threshold` at pfa = 1): ``lines`` an (n, 3) array of
     frequency (Hz), amplitude and SNR (power/floor), strongest first; ``active_orders``: the
-    window's speed-locked orders present (:func:`active_orders`)."""
+    window's speed-locked orders present (:func:`active_orders`, :func:`unknown_orders`)."""
     out = _base(fr)
     band = _band(fr, p)
     sel = _search_mask(fr, band)
     t = threshold(max(int(sel.sum()), 1), 1.0, p.floor_bins, dsp.enbw_bins(p.window, len(fr.xw)))
     lines = _lines(fr, band, t, max_lines) if sel.any() else []
     enbw = dsp.enbw_bins(p.window, len(fr.xw))
+    t_act = threshold(3, p.pfa_sideband, p.floor_bins, enbw)
+    act = active_orders(fr, fr.orders, t_act)
     out.update(f_r_lo=fr.fr_lo, f_r_hi=fr.fr_hi, df_hz=fr.df, bins_searched=int(sel.sum()),
                enbw_bins=enbw, lines=np.array(lines, float).reshape(-1, 3),
-               active_orders=active_orders(fr, fr.orders, threshold(3, p.pfa_sideband, p.floor_bins, enbw)))
+               active_orders=np.sort(np.concatenate([act, unknown_orders(fr, act, t_act)])))
     return out
 
 
@@ -711,3 +713,49 @@ def active_orders(fr: _Frame, orders: np.ndarray, t_snr: float) -> np.ndarray:
         # a skirt of a stronger line (leakage) is not the order's own line
         out += list(o[sel][hit[~leakage_at(amp, top[hit])]])
     return np.sort(np.array(out, float))
+
+
+def unknown_orders(fr: _Frame, known: np.ndarray, t_snr: float) -> np.ndarray:
+    """Speed-locked lines at orders nobody configured, read where the window sweeps them by 2
+    bins or more: local maxima of the order spectrum over ``t_snr`` times the floor, not
+    leakage, larger there than anywhere on their sweep (and as far again) in the frequency
+    spectrum (sharper in the order domain: they follow speed) while their sweep shows there
+    as a plateau of their power, off the ``known`` orders. None in a window too steady to
+    tell."""
+    sweep = fr.fr_hi - fr.fr_lo
+    o_min = 2.0 * fr.df / sweep if sweep > 0 else math.inf
+    o_max = (0.5 * fr.fs - 3 * fr.df) / fr.fr_hi
+    if o_min >= o_max:
+        return np.zeros(0)
+    grid, amp = fr.order_spectrum
+    step = grid[1]
+    i0, i1 = max(int(o_min / step), 1), min(int(o_max / step), len(amp) - 2)
+    if i1 <= i0:
+        return np.zeros(0)
+    idx = np.arange(i0, i1)
+    floor = np.interp(grid[idx] * fr.fr / fr.df, np.arange(len(fr.floor)), fr.floor)
+    seg = amp[i0 - 1:i1 + 1]
+    peak = (seg[1:-1] >= seg[:-2]) & (seg[1:-1] >= seg[2:]) & (amp[idx].astype(float) ** 2 > t_snr * floor)
+    cand = idx[peak]
+    if cand.size == 0:
+        return np.zeros(0)
+    cand = cand[~leakage_at(amp, cand)]
+    if known.size:
+        near = np.abs(grid[cand][:, None] - known[None, :]).min(axis=1) <= 1.5 * step
+        cand = cand[~near]
+    out = []
+    for k in cand:
+        o = grid[k]
+        # a fixed line within its sweep (and as far again: the smear of a fixed line in the
+        # order domain ripples that far) larger than it would explain it
+        reach = o * sweep + 3 * fr.df
+        a0, a1 = int((o * fr.fr_lo - reach) / fr.df), int((o * fr.fr_hi + reach) / fr.df) + 1
+        if amp[k] <= fr.amp[max(a0, 0):a1].max(initial=0.0):
+            continue
+        # and its sweep must show in the frequency spectrum: a plateau of its power spread
+        # over the bins it crossed (a ripple of some other line's smear has none)
+        b0, b1 = int(o * fr.fr_lo / fr.df), int(o * fr.fr_hi / fr.df) + 1
+        plateau = float(np.mean(fr.amp[b0:b1].astype(float) ** 2)) if b1 > b0 else 0.0
+        if plateau >= max(0.25 * float(amp[k]) ** 2 / max(b1 - b0, 1), 2.0 * float(fr.floor[b0])):
+            out.append(o)
+    return np.array(out, float)

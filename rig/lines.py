@@ -394,7 +394,7 @@ def decide(meas: dict, masked: dict[int, bool], t_line: float, t_sb: float) -> t
     return (not ambiguous) and line and sb, bool(ambiguous), bool(line)
 
 
-def masked_paths(f0: float, ks, windows: dict[int, dict], active: dict[int, frozenset], j: int,
+def masked_paths(f0: float, ks, windows: dict[int, dict], active: dict[int, np.ndarray], j: int,
                  tol_bins: float, *, look_ahead: bool) -> dict[int, bool]:
     """For each k of ``ks``: does a speed-locked line that is present cross the path
     f0 + k·f_r(t) in window j? ``windows``: index → window (f_r_lo, f_r_hi, df_hz);
@@ -409,12 +409,20 @@ def masked_paths(f0: float, ks, windows: dict[int, dict], active: dict[int, froz
     out = {k: False for k in ks}
     near_j = [i for i in range(j - NEIGHBOURS, j + (NEIGHBOURS if look_ahead else 0) + 1)
               if i in active and i in windows]
-    near = sorted(set().union(*(active[i] for i in near_j))) if near_j else []
-    if not near:
+    near = np.unique(np.concatenate([active[i] for i in near_j])) if near_j else np.zeros(0)
+    if not near.size:
         return out
-    near = np.asarray(near, float)
     df = windows[j]["df_hz"]
-    own = active.get(j, frozenset())
+
+    def shows(i: int, o: float) -> bool:
+        """Is order o among window i's (to 1.5 order bins: measured orders scatter)?"""
+        a = active.get(i)
+        if a is None or not a.size:
+            return False
+        k = int(np.searchsorted(a, o))
+        tol = 1.5 * windows[i]["df_hz"] / windows[i]["f_r_hz"]
+        return any(abs(a[m] - o) <= tol for m in (k - 1, k) if 0 <= m < len(a))
+
     others = [i for i in near_j if i != j]
     lo_i = np.array([windows[i]["f_r_lo"] for i in others])
     hi_i = np.array([windows[i]["f_r_hi"] for i in others])
@@ -428,8 +436,8 @@ def masked_paths(f0: float, ks, windows: dict[int, dict], active: dict[int, froz
         hit = near[crosses(near - k, windows[j]["f_r_lo"], windows[j]["f_r_hi"], tol_bins * df)]
         for o in hit:
             away = ~crosses(o - k, lo_i, hi_i, (tol_bins + AWAY_BINS) * df)
-            votes = [o in active[i] for i, a in zip(others, away) if a]
-            if (sum(votes) * 3 >= len(votes)) if votes else (o in own):
+            votes = [shows(i, o) for i, a in zip(others, away) if a]
+            if (sum(votes) * 3 >= len(votes)) if votes else shows(j, o):
                 out[k] = True
                 break
     return out
@@ -556,7 +564,7 @@ class _Channel:
     windows: dict = field(default_factory=dict)       # j → window_lines record (+ t_start, t_end)
     track_of: dict = field(default_factory=dict)      # j → the track of each of its lines
     meas: dict = field(default_factory=dict)          # j → {f0: rig.detect.measure_at}
-    active: dict = field(default_factory=dict)        # j → frozenset of orders present
+    active: dict = field(default_factory=dict)        # j → sorted array of the orders present
     decided: dict = field(default_factory=dict)       # (j, f0) → (detected, ambiguous, line, masks)
     infos: list | None = None
 
@@ -684,7 +692,7 @@ class RunLines(_Report):
     def add_measurements(self, channel: str, j: int, meas: dict[float, dict], active) -> None:
         c = self.ch[channel]
         c.meas[j] = meas
-        c.active[j] = frozenset(float(o) for o in active)
+        c.active[j] = np.sort(np.asarray(active, float))
 
     def _thresholds(self, w: dict) -> tuple[float, float]:
         p = self.p

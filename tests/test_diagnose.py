@@ -126,6 +126,12 @@ def test_cli_json_table_and_plots(tmp_path, record, capsys):
     assert "run's f_M = 338.0 Hz: a stator line" in text and "f_M ± f_r detected in" in text
     doc = json.loads(out.read_text())
     assert set(doc["windows"]) == {"fm", "harm"}
+    assert doc["f_m"]["f_m_hz"] == pytest.approx(F_M, abs=0.1) and doc["f_m"]["kind"] == "stator line"
+    # the per-window decision at the run's f_M: what the headline counts, per channel
+    det = {name: sum(w["detected"] for w in ws) for name, ws in doc["windows"].items()}
+    assert det["fm"] >= 17 and det["harm"] == 0
+    assert doc["summary"]["fm"]["windows_detected"] == det["fm"]
+    assert any(f["role"] == "f_M" and f["kind"] == "stator line" for f in doc["families"])
     w = next(w for w in doc["windows"]["fm"] if w["detected"])
     assert {"t_start", "t_end", "rpm", "f_r_hz", "amp_1x", "phase_1x_deg", "f_m_hz", "amp_f_m",
             "sidebands", "detected", "ambiguous"} <= set(w)
@@ -209,3 +215,51 @@ def test_probe_pairs_and_precession():
     p = precession_at(v, h, FS, ws, F_M)
     assert p["forward_1x"] == pytest.approx(1.0, rel=1e-3) and p["reverse_1x"] < 1e-3
     assert p["reverse_f_m"] == pytest.approx(0.2, rel=1e-3) and p["forward_f_m"] < 1e-3
+
+
+def _write_mcap(path, record, *, model=None, block=1024):
+    """Channel 'fm' of the record as our MCAP log: sample blocks, speed readings, the rig's
+    meta (with the model's frame mode when given)."""
+    import json as _json
+
+    from replay.writer import LogWriter
+    from rig import wire
+    from rig import wire_pb2 as pb
+
+    t, r, th, ch = record
+    cal_doc = {"quantity": "velocity", "unit": "m/s", "sensitivity_v_per_unit": 1.0, "volts_per_count": 1e-6}
+    cal = wire.calibration_message(cal_doc)
+    meta = {"rig_id": '"v"', "calibration": _json.dumps({"fm": cal_doc})}
+    if model is not None:
+        meta["model"] = _json.dumps(model)
+    start = 1_700_000_000_000_000_000
+    with LogWriter(path, metadata={"rig/v/meta": meta}) as w:
+        for i in range(len(t) // block):
+            t0 = start + int(round(i * block / FS * 1e9))
+            counts = np.round(ch["fm"][i * block:(i + 1) * block] / 1e-6).astype(np.int32)
+            w.write_outgoing(wire.Outgoing("rig/v/sensor/fm", "rig.v1.SampleBlock",
+                                           wire.sample_block("fm", cal, t0, FS, i, counts), t0, i))
+            tm = t0 + int(round(block / 2 / FS * 1e9))
+            w.write_outgoing(wire.Outgoing("rig/v/speed", "rig.v1.Speed", pb.Speed(
+                t_ns=tm, rpm=float(r[i * block + block // 2]), sequence=i).SerializeToString(), tm, i))
+    return path
+
+
+def test_mcap_shows_the_models_frame_mode_beside_the_finding(tmp_path, record, capsys):
+    """Our MCAP's meta may carry the rig model's frame mode (rig.source: `rig modal`'s
+    stator mode): `rig diagnose` shows it beside the run's f_M, and finds the same f_M
+    without it."""
+    with_model = _write_mcap(tmp_path / "m.mcap", record, model={"frame_mode_hz": 337.6})
+    without = _write_mcap(tmp_path / "n.mcap", record)
+    out = tmp_path / "m.json"
+    assert main(["diagnose", str(with_model), "--json", str(out), "--locked-orders", "none"]) == 0
+    text = capsys.readouterr().out
+    assert "the rig's linear model: frame mode 337.6 Hz" in text
+    doc = json.loads(out.read_text())
+    assert doc["f_m"]["model_frame_mode_hz"] == 337.6
+    assert doc["f_m"]["f_m_hz"] == pytest.approx(F_M, abs=0.1) and doc["f_m"]["kind"] == "stator line"
+    out2 = tmp_path / "n.json"
+    assert main(["diagnose", str(without), "--json", str(out2), "--locked-orders", "none"]) == 0
+    doc2 = json.loads(out2.read_text())
+    assert doc2["f_m"]["model_frame_mode_hz"] is None and doc2["f_m"]["f_m_hz"] == doc["f_m"]["f_m_hz"]
+    assert [w["detected"] for w in doc2["windows"]["fm"]] == [w["detected"] for w in doc["windows"]["fm"]]
