@@ -1,13 +1,14 @@
-"""Speed of `rig diagnose` (issue: a 10-minute, 8-channel, 25.6 kHz recording in ≤ 10 s).
+"""Speed of `rig diagnose` (a 10-minute, 8-channel, 25.6 kHz recording at ≥ 60× real time).
 
     .venv/bin/python bench/bench_diagnose.py [--minutes 10] [--from FILE.npz] [--keep DIR]
 
 Writes a synthetic recording in the DESIGN.md NPZ layout (the paper's run, Fig. 22: 1000 →
 7000 → 1000 rpm; eight channels with 1X through two criticals, 2X–5X, a roller-pass family,
 and above 3400 rpm the 3# Frame line f_M = 337.6 Hz with f_M ± f_r and ± 2 f_r; white
-noise), then times in the same run: `rig diagnose FILE --json OUT` (load, every window of
-every channel, the f_M track, summaries, JSON; no plots), the plots on their own, and a
-plain `scipy.signal.spectrogram` pass over the same data with the same 1 s segments.
+noise), then times in the same run: `rig diagnose FILE --json OUT` (load, both passes of the
+run-level identification over every window of every channel, the decisions at the run's
+f_M, summaries, JSON; no plots), the full command with plots, and a plain
+`scipy.signal.spectrogram` pass over the same data with the same 1 s segments.
 """
 
 from __future__ import annotations
@@ -141,11 +142,12 @@ def main() -> None:
     print(f"scipy.signal.spectrogram over the same data (nperseg {int(fs)}, no overlap): "
           f"{t_spec:.2f} s  →  diagnose costs {t_diag / t_spec:.1f}× a plain spectrogram")
     print(f"full command with the {len(s) + 1} plots: {t_cmd:.2f} s (exit {rc})")
+    fm = doc["f_m"]
     found = [k for k, v in s.items() if v["f_m_found"]]
-    f_m = ", ".join(f"{s[k]['f_m_hz']:.1f}" for k in found)
-    lo = min((s[k]["rpm_range"][0] for k in found), default=0.0)
-    hi = max((s[k]["rpm_range"][1] for k in found), default=0.0)
-    print(f"f_M found on {len(found)}/{len(s)} channels ({f_m} Hz), detected from {lo:.0f} to {hi:.0f} rpm")
+    det = [w for ws in doc["windows"].values() for w in ws if w["rpm"] >= 3800]
+    print(f"run's f_M: {fm['f_m_hz'] and round(fm['f_m_hz'], 1)} Hz ({fm['kind']}), found on {len(found)}/{len(s)} "
+          f"channels; f_M ± f_r detected in {sum(w['detected'] for w in det)}/{len(det)} channel-windows above "
+          f"3800 rpm, {sum(w['detected'] for ws in doc['windows'].values() for w in ws if w['rpm'] < 3300)} below 3300")
     print("command: .venv/bin/python -m rig " + " ".join(cmd))
 
 

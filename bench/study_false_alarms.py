@@ -6,7 +6,7 @@
 Noise-only records (white noise and a 1X, 8192 Hz, 1 s windows): half of them 4 s at a
 steady speed drawn in 1500–6800 rpm, half 8 s ramps of 300–3000 rpm from there; each is
 analysed at pfa = 0.05 (to be measurable) and at the default 1e-3. Prints the share of runs
-that name an f_M and the share of windows detected at it, with a 95 % upper bound (Clopper–
+that name an f_M (or, steady, list a candidate) and the share of windows detected at it, with a 95 % upper bound (Clopper–
 Pearson) where none was seen.
 """
 
@@ -53,7 +53,7 @@ def main() -> None:
         for _ in range(args.runs):
             x, f_r, th = noise_run(rng)
             a = analyse_channel(x, FS, f_r, th, params=p)
-            named += a.f_m["f_m_hz"] is not None
+            named += a.f_m["f_m_hz"] is not None or bool(a.f_m["candidates_hz"])
             windows += len(a.windows)
             detected += sum(w["detected"] for w in a.windows)
         print(f"{label}: f_M named in {named}/{args.runs} noise-only runs ({named / args.runs:.4f}; "

@@ -132,7 +132,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pfa", type=float, default=None, metavar="P",
                    help="false-alarm probability of a line per window (default 1e-3)")
     p.add_argument("--f-m", type=float, default=None, metavar="HZ",
-                   help="f_M for the ratio table, e.g. from rig modal (default: where f_M was found)")
+                   help="f_M to decide at, e.g. the stator mode of rig modal (default: the stator line "
+                        "the run shows; at constant speed none can be confirmed)")
     p.set_defaults(handler=_diagnose)
 
     p = sub.add_parser("replay", parents=[common], help="a log back on zenoh: same keys, bytes and timing")
@@ -417,8 +418,10 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         except ValueError as e:
             raise UsageError(str(e)) from None
         nodes = importlib.import_module("rig.nodes")
+        if args.f_m is not None and not (math.isfinite(args.f_m) and args.f_m > 0):
+            raise UsageError(f"--f-m must be > 0 Hz (got {args.f_m})")
         return nodes.diagnose_live(cfg, zenoh_config=args.zenoh_config, window_s=args.window,
-                                   hop_s=args.hop, params=params, channels=channels)
+                                   hop_s=args.hop, params=params, channels=channels, f_m_hz=args.f_m)
     if args.file is None:
         raise UsageError("diagnose needs FILE (.mcap, .npz, .csv) or --live")
     return diagnose.command(cfg, args.file, json_out=args.json, window_s=args.window, channels=channels,

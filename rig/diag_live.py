@@ -74,15 +74,18 @@ MAX_BLOCK = 1 << 20        # samples per block
 
 class LiveAnalyzer:
     """Windows of ``window_s`` every ``hop_s`` per channel, decided at the run's f_M as
-    identified over the last ``history_s`` of all channels."""
+    identified over the last ``history_s`` of all channels (or at ``f_m_hz`` if given: at
+    constant speed no stator line can be confirmed, so nothing is decided without it)."""
 
     def __init__(self, *, window_s: float = 1.0, hop_s: float = 0.5,
                  params: DetectParams = DetectParams(), rig_id: str = wire.DEFAULT_RIG_ID,
-                 channels: list[str] | None = None, clock_ns=time.time_ns, history_s: float = 120.0):
+                 channels: list[str] | None = None, clock_ns=time.time_ns, history_s: float = 120.0,
+                 f_m_hz: float | None = None):
         if not (window_s > 0 and hop_s > 0):
             raise ValueError("window and hop must be > 0 s")
         self.window_s, self.hop_s, self.params, self.rig_id = window_s, hop_s, params, rig_id
         self.history_s = history_s
+        self.f_m_hz = f_m_hz                            # given (rig modal): decided there, as offline
         self.clock_ns = clock_ns
         self.channels = set(channels) if channels else None
         self.ch: dict[str, _Channel] = {}
@@ -212,11 +215,11 @@ class LiveAnalyzer:
         if self._verdict is None or self._verdict[0] != t_end:
             run.forget_before(t_end - self.history_s)
         named = () if self._verdict is None or self._verdict[1]["f0_hz"] is None else (self._verdict[1]["f0_hz"],)
-        carriers = run.carriers(keep=named)
+        carriers = run.carriers(keep=named, extra=() if self.f_m_hz is None else (self.f_m_hz,))
         run.add_measurements(name, j, {f0: detect.measure_at(fr, f0, p.k_max) for f0 in carriers},
                              w["active_orders"])
         if self._verdict is None or self._verdict[0] != t_end:
-            self._verdict = (t_end, run.verdict(look_ahead=False))
+            self._verdict = (t_end, run.verdict(f_m_hz=self.f_m_hz, look_ahead=False))
         f0 = self._verdict[1]["f0_hz"]
         return {**run.window_result(name, j, f0 if f0 in carriers else None, look_ahead=False), "sequence": j}
 

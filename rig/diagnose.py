@@ -315,8 +315,8 @@ def analyse_run(chans: dict, fs: float, f_r, angle, *, window_s: float = 1.0,
     f0 = v["f0_hz"]
     families = {name: run.families(name, v) for name in names}
     windows = {name: [run.window_result(name, j, f0) for j in range(len(spans))] for name in names}
-    summary = {name: {**run.summary(name, v, windows[name]), "learned_locked_orders": list(learned)}
-               for name in names}
+    summary = {name: {**run.summary(name, v, windows[name]), "learned_locked_orders": list(learned),
+                      "families": families[name]} for name in names}
     return {"windows": windows, "families": families, "summary": summary, "f_m": v, "learned_orders": learned}
 
 
@@ -359,10 +359,11 @@ def analyse_channel(x, fs: float, f_r, angle_rad, *, window_s: float = 1.0,
 
 
 def _f_m_doc(v: dict, model_hz: float | None = None) -> dict:
-    """The verdict as the JSON's ``f_m``: ``f_m_hz``, ``kind`` (stator line, steady line,
-    given), ``provisional``, ``steady_run``, and the model's frame mode beside it."""
-    return {"f_m_hz": v["f_m_hz"], "kind": v["kind"], "provisional": v["provisional"],
-            "steady_run": v["steady_run"], "model_frame_mode_hz": model_hz}
+    """The verdict as the JSON's ``f_m``: ``f_m_hz``, ``kind`` (stator line, given),
+    ``steady_run``, ``candidates_hz`` (steady run: the fixed lines that could be f_M), and
+    the model's frame mode beside it."""
+    return {"f_m_hz": v["f_m_hz"], "kind": v["kind"], "steady_run": v["steady_run"],
+            "candidates_hz": v["candidates_hz"], "model_frame_mode_hz": model_hz}
 
 
 def run_families(families: dict[str, list[dict]], df_hz: float) -> list[dict]:
@@ -617,14 +618,16 @@ def format_table(doc: dict) -> str:
              f"{doc['window_s']:g} s, speed from {doc['speed_from']}"]
     model = fm.get("model_frame_mode_hz")
     beside = f"; the rig's linear model: frame mode {model:.1f} Hz" if model else ""
-    if fm.get("f_m_hz") is None:
-        why = " (steady speed: a stator line cannot be told from a whirl or an order)" if fm.get("steady_run") else ""
-        lines.append(f"run's f_M: none found — no line fixed in frequency stands out{why}{beside}")
-    else:
+    if fm.get("f_m_hz") is not None:
         what = {"stator line": "a stator line (fixed while the speed changed)",
-                "steady line": "provisional: a fixed line in a steady run (not confirmed as a stator line)",
                 "given": "given with --f-m"}.get(fm.get("kind"), fm.get("kind"))
         lines.append(f"run's f_M = {fm['f_m_hz']:.1f} Hz: {what}{beside}")
+    elif fm.get("steady_run"):
+        cands = ", ".join(f"{f:.1f}" for f in fm.get("candidates_hz", [])[:6]) or "none"
+        lines.append(f"run's f_M: not named — at one speed a stator line cannot be told from a whirl or an "
+                     f"order; fixed lines that could be f_M: {cands} Hz (a speed change decides; or --f-m){beside}")
+    else:
+        lines.append(f"run's f_M: none — no line stayed fixed in frequency while the speed changed{beside}")
     hdr = (f"{'channel':16s} {'windows':>8s} {'detected':>8s} {'line':>5s} {'ambig.':>6s}  "
            f"{'f_M (Hz)':>9s}  {'rpm range':>13s}  at the run's f_M")
     lines += [hdr, "-" * len(hdr)]

@@ -24,10 +24,10 @@ window cannot tell these apart; the run can. The rules (docs/diagnostics.md):
   P(a noise-only run shows one) ≤ ``params.pfa``.
 - **Carrier.** In a family f0 + j·f_r the carrier is the member whose ± f_r partners both
   exist (rig.detect.carrier); along a ramp only the carrier is fixed in frequency.
-- **f_M.** The stator line with f_M ± f_r detected in the most windows (then the strongest);
-  in a steady run (speed within ``STEADY_RUN``), where no line can be confirmed, the same
-  among the carriers of the steady families that are not a whirl's sum with a
-  speed-locked order, marked ``provisional``.
+- **f_M.** The stator line with f_M ± f_r detected in the most windows (then the strongest).
+  In a steady run (speed within ``STEADY_RUN``) no line can be confirmed as a stator line:
+  none is named; the carriers of the steady families that are not one another's sums with
+  a speed-locked order are listed as candidates.
 - **Per window** at the run's f_M (:func:`decide`): the line within ±1 bin of f_M over the
   3-bin threshold and f_M − f_r or f_M + f_r, read along the shaft angle, over the
   sideband threshold; ``ambiguous`` (no decision) where a speed-locked line that is present
@@ -50,7 +50,7 @@ MAX_GAP = 4             # windows a track may miss (an order crossing, a weak wi
 NEIGHBOURS = 5          # windows each side that tell whether a speed-locked line is present
 AWAY_BINS = 3           # ... where it stands this far (bins, beyond TOL) from the path
 STEADY_SPEED = 0.002    # relative speed change within which windows are averaged (Welch)
-STEADY_RUN = 0.02       # a run whose speed stays within this (relative) is steady: f_M provisional
+STEADY_RUN = 0.02       # a run whose speed stays within this (relative) is steady: f_M not confirmable
 MAX_AVERAGE = 32        # the threshold of an average never falls below that of this many windows
 MAX_CARRIERS = 8        # fixed lines measured in every window (pass 2), run-wide
 
@@ -760,13 +760,16 @@ class RunLines(_Report):
 
     # ------------------------------------------------------------ the verdict
     def verdict(self, *, f_m_hz: float | None = None, look_ahead: bool = True) -> dict:
-        """The run's f_M and the lines behind it: ``f_m_hz`` (None if no stator line, nor a
-        steady line in a steady run), ``kind``, ``provisional``, ``carriers`` (every fixed
-        line measured, with its stats per channel and its family role). ``f_m_hz`` given
-        (e.g. ``--f-m``): taken as the run's f_M (it must have been measured)."""
+        """The run's f_M and the lines behind it: ``f_m_hz`` (the stator line named, None if
+        none), ``kind``, ``steady_run``, ``candidates_hz`` (in a steady run, where no line can
+        be confirmed: the carriers of the fixed families, strongest evidence first), and
+        ``carriers`` (every fixed line measured, with its stats per channel and its role).
+        ``f_m_hz`` given (e.g. ``--f-m``): taken as the run's f_M (it must have been
+        measured)."""
         all_w = [w for c in self.ch.values() for w in c.windows.values()]
         if not all_w:
-            return {"f_m_hz": None, "kind": None, "provisional": False, "carriers": [], "steady_run": True}
+            return {"f_m_hz": None, "f0_hz": None, "kind": None, "steady_run": True, "candidates_hz": [],
+                    "carriers": []}
         f_r = np.array([w["f_r_hz"] for w in all_w])
         steady_run = self.steady_run()
         f_r_run = float(np.median(f_r))
@@ -797,20 +800,21 @@ class RunLines(_Report):
             return (r["detected"], r["partners"] >= 2, r["snr_db"] or -math.inf)
 
         given = [r for r in rows if r["given"]]
-        pool = [r for r in rows if r["significant"] and r["kind"] == "stator line" and r["role"] is None]
-        provisional = False
         if given:
-            pool, provisional = [min(given, key=lambda r: abs(r["f0"] - f_m_hz))], False
-        elif not pool and steady_run:
-            pool = [r for r in rows if r["significant"] and r["role"] is None]
-            provisional = True
+            pool = [min(given, key=lambda r: abs(r["f0"] - f_m_hz))]
+        else:
+            pool = [r for r in rows if r["significant"] and r["kind"] == "stator line" and r["role"] is None]
         best = max(pool, key=rank) if pool else None
+        candidates = []
         if best is not None:
             best["role"] = "f_M"
+        elif steady_run:
+            candidates = sorted((r for r in rows if r["significant"] and r["role"] is None), key=rank, reverse=True)
+            for r in candidates:
+                r["role"] = "f_M candidate (steady speed)"
         return {"f_m_hz": best["f0"] if best else None, "f0_hz": best["f0"] if best else None,
                 "kind": None if best is None else ("given" if best["given"] else best["kind"]),
-                "provisional": provisional and best is not None, "steady_run": steady_run,
-                "carriers": rows}
+                "steady_run": steady_run, "candidates_hz": [r["f0"] for r in candidates], "carriers": rows}
 
 
 def _steady_families(rows: list[dict], f_r: float, tol: float, k_max: int, orders: tuple[float, ...]) -> None:
@@ -819,11 +823,18 @@ def _steady_families(rows: list[dict], f_r: float, tol: float, k_max: int, order
     ``sideband k of f`` of it; two families whose lines are shifted by m·f_r + n·f_v
     (n ≠ 0: a whirl and its sum with a speed-locked order) are both marked ``sum with``."""
     sig = [r for r in rows if r["significant"] and not r["given"]]
+
+    def related(a: float, b: float) -> bool:
+        """b = a + k·f_r, or b = k·f_r − a (a member folded from below 0 Hz), 0 < |k| ≤ 2·k_max."""
+        for v in (b - a, b + a):
+            k = round(v / f_r)
+            if 0 < abs(k) <= 2 * k_max and abs(v - k * f_r) <= tol:
+                return True
+        return False
+
     groups: list[list[dict]] = []
     for r in sorted(sig, key=lambda r: r["f0"]):
-        g = next((g for g in groups
-                  if any(abs((r["f0"] - x["f0"]) - round((r["f0"] - x["f0"]) / f_r) * f_r) <= tol
-                         and 0 < round(abs(r["f0"] - x["f0"]) / f_r) <= 2 * k_max for x in g)), None)
+        g = next((g for g in groups if any(related(x["f0"], r["f0"]) for x in g)), None)
         if g is None:
             groups.append([r])
         else:
@@ -831,7 +842,13 @@ def _steady_families(rows: list[dict], f_r: float, tol: float, k_max: int, order
     carriers = []
     for g in groups:
         base = g[0]["f0"]
-        idx = {int(round((r["f0"] - base) / f_r)): r for r in g}
+
+        def position(f: float) -> int:
+            """Index j of f as the member base + j·f_r, a folded one at −f."""
+            j = round((f - base) / f_r)
+            return j if abs(f - base - j * f_r) <= tol else round((-f - base) / f_r)
+
+        idx = {position(r["f0"]): r for r in g}
         c = detect.carrier({j: 10 ** ((r["snr_db"] or -300) / 10) for j, r in idx.items()},
                            {j: r["partners"] for j, r in idx.items()})
         for j, r in idx.items():

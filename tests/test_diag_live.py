@@ -47,7 +47,11 @@ def _run(msgs, **kw):
 
 
 def test_reports_at_the_hop_rate_find_f_m_and_its_sidebands():
-    a, reps = _run(_stream(_signal(93.3, 337.6), 93.3))
+    """At constant speed no line can be confirmed as a stator line: decided at the f_M given
+    (the stator mode of `rig modal`, say); without it nothing is decided."""
+    _, reps = _run(_stream(_signal(93.3, 337.6), 93.3))
+    assert len(reps) == 7 and not any(r.detected for r in reps)
+    a, reps = _run(_stream(_signal(93.3, 337.6), 93.3), f_m_hz=337.6)
     assert len(reps) == 7                                  # windows ending at 1.0, 1.5, ... 4.0 s
     assert np.allclose(np.diff([r.t_end_ns for r in reps]) / 1e9, 0.5, atol=0.041)
     assert all(r.detected and not r.ambiguous for r in reps)

@@ -72,6 +72,11 @@ def _crossing(w, f0, orders, k_max=1, margin_bins=8.0):
     return False
 
 
+def _names(f_m: dict) -> bool:
+    """Does the verdict name an f_M or, in a steady run, list a candidate?"""
+    return f_m["f_m_hz"] is not None or bool(f_m["candidates_hz"])
+
+
 def _windows_with_speed(a, r, fs=FS):
     for w in a.windows:
         i0, i1 = int(w["t_start"] * fs), int(w["t_end"] * fs) - 1
@@ -105,7 +110,7 @@ def test_a_stator_line_in_a_ramp_is_named_and_decided_in_each_window(seed):
     x, f_r, th = record(rng, r0, r1, seconds, noise=noise, f_m=f_m, a_m=a_m, sb=((-1, a_sb), (1, a_sb)))
     a = analyse_channel(x, FS, f_r, th)
     assert a.f_m["f_m_hz"] == pytest.approx(f_m, abs=0.15), (a.f_m, f_m)
-    assert a.f_m["kind"] == "stator line" and not a.f_m["provisional"]
+    assert a.f_m["kind"] == "stator line"
     ws = list(_windows_with_speed(a, f_r))
     sb_db = 20 * np.log10(a_sb / amplitude_for(0.0, noise))
     decided = [w for w in ws if not w["ambiguous"]]
@@ -150,8 +155,9 @@ def test_headline_count_over_a_60_s_ramp():
 @pytest.mark.parametrize("seed", range(8))
 def test_a_line_12_db_over_one_window_is_found_in_a_4_s_steady_record(seed):
     """12 dB over the floor of one 1 s window is under that window's own threshold (≈ 13 dB
-    over the band's bins); averaged over the 4 windows (Welch) it stands out: the run's f_M
-    (provisional: steady speed), and f_M ± f_r at 12 dB are found by the average too."""
+    over the band's bins); averaged over the 4 windows (Welch) it stands out: the one f_M
+    candidate of the steady run (at one speed none can be named), and f_M ± f_r at 12 dB
+    stand out in the average too."""
     rng = np.random.default_rng(300 + seed)
     rpm = rng.uniform(1500.0, 6800.0)
     f_r = rpm / 60.0
@@ -162,16 +168,16 @@ def test_a_line_12_db_over_one_window_is_found_in_a_4_s_steady_record(seed):
     one = analyse_window(x[:N], FS, f_r)
     assert one["threshold_db"] > 12.5
     r = analyse_channel(x, FS, fr, th)
-    assert r.f_m["f_m_hz"] == pytest.approx(f_m, abs=0.25), (r.f_m, f_m)
-    assert r.f_m["provisional"] and r.f_m["kind"] == "steady line"
-    fam = next(f for f in r.families if f["role"] == "f_M")
+    assert r.f_m["f_m_hz"] is None and r.f_m["steady_run"]
+    assert len(r.f_m["candidates_hz"]) == 1 and r.f_m["candidates_hz"][0] == pytest.approx(f_m, abs=0.25), r.f_m
+    fam = next(f for f in r.families if (f["role"] or "").startswith("f_M candidate"))
     assert fam["line_significant"] and all(v["significant"] for v in fam["sidebands"].values())
 
 
 def test_false_alarm_rate_of_the_run_on_noise():
     """Noise-only runs (white noise with 1X; 4 s steady and 8 s ramps): the share that names
-    an f_M stays within twice the documented bound ``pfa`` (here 0.05, to be measurable),
-    and is 0 of 60 at the default 1e-3."""
+    an f_M (or, steady, lists a candidate) stays within twice the documented bound ``pfa``
+    (here 0.05, to be measurable), and is 0 of 60 at the default 1e-3."""
     rng = np.random.default_rng(77)
     p = DetectParams(pfa=0.05, pfa_sideband=0.05)
     named = named_default = 0
@@ -180,9 +186,9 @@ def test_false_alarm_rate_of_the_run_on_noise():
         rpm = rng.uniform(1500.0, 6800.0)
         rpm1 = rpm if i % 2 else min(6800.0, rpm + rng.uniform(300.0, 3000.0))
         x, fr, th = record(rng, rpm, rpm1, 4.0 if i % 2 else 8.0, harmonics=(1.0,), noise=1e-3)
-        named += analyse_channel(x, FS, fr, th, params=p).f_m["f_m_hz"] is not None
+        named += _names(analyse_channel(x, FS, fr, th, params=p).f_m)
         if i < 60:
-            named_default += analyse_channel(x, FS, fr, th).f_m["f_m_hz"] is not None
+            named_default += _names(analyse_channel(x, FS, fr, th).f_m)
     assert named / runs <= 2 * p.pfa, named
     assert named_default == 0
 
@@ -190,9 +196,9 @@ def test_false_alarm_rate_of_the_run_on_noise():
 # ---------------------------------------------------------------- carrier versus sideband
 
 @pytest.mark.parametrize("seed", range(8))
-def test_steady_run_names_the_carrier_not_a_sideband(seed):
+def test_steady_run_takes_the_carrier_not_a_sideband(seed):
     """Strong modulation at steady speed (sidebands 0.5–1.5 × the carrier, ± 2·f_r in half
-    the cases): the run's f_M is the carrier; f_M ± f_r are its sidebands in the families."""
+    the cases): the one f_M candidate is the carrier; f_M ± f_r are its sidebands."""
     rng = np.random.default_rng(400 + seed)
     rpm = rng.uniform(1500.0, 6800.0)
     f_r = rpm / 60.0
@@ -202,9 +208,10 @@ def test_steady_run_names_the_carrier_not_a_sideband(seed):
     sb = [(-1, lo), (1, hi)] + ([(-2, 0.4 * a), (2, 0.4 * a)] if seed % 2 else [])
     x, fr, th = record(rng, rpm, rpm, 4.0, f_m=f_m, a_m=a, sb=sb)
     r = analyse_channel(x, FS, fr, th)
-    assert r.f_m["f_m_hz"] == pytest.approx(f_m, abs=0.1), (r.f_m, f_m, f_r)
+    assert len(r.f_m["candidates_hz"]) == 1 and r.f_m["candidates_hz"][0] == pytest.approx(f_m, abs=0.1), \
+        (r.f_m, f_m, f_r)
     roles = [f["role"] for f in r.families if f["kind"] == "steady line" and f["role"]]
-    assert roles.count("f_M") == 1 and sum(x.startswith("sideband") for x in roles) >= 2
+    assert sum(x.startswith("sideband") for x in roles) >= 2, roles
 
 
 # ---------------------------------------------------------------- negative controls
@@ -217,7 +224,7 @@ def test_harmonics_only_name_nothing(seed):
     amps = 10.0 ** rng.uniform(-4, -1, 12)
     x, fr, th = record(rng, rpm0, rpm1, 8.0, harmonics=(1.0, *amps))
     r = analyse_channel(x, FS, fr, th)
-    assert r.f_m["f_m_hz"] is None and not any(w["detected"] for w in r.windows), r.f_m
+    assert not _names(r.f_m) and not any(w["detected"] for w in r.windows), r.f_m
     assert all(f["kind"] == "locked family" for f in r.families if f["windows"] >= 3), r.families
 
 
@@ -227,11 +234,13 @@ def test_an_order_on_the_stator_band_is_not_f_m():
     rng = np.random.default_rng(8)
     x, fr, th = record(rng, 5000.0, 5000.0, 4.0, harmonics=(1.0, 0.1, 0.2, 0.3, 0.2))
     r = analyse_channel(x, FS, fr, th)
-    assert r.f_m["f_m_hz"] is None and not any(w["detected"] for w in r.windows)
+    assert not _names(r.f_m)
     a = amplitude_for(24.0, 1e-3)
     x, fr, th = record(rng, 5000.0, 5000.0, 4.0, f_m=4 * 5000 / 60, a_m=a, sb=((-1, a), (1, a)))
     r = analyse_channel(x, FS, fr, th)
-    assert r.f_m["f_m_hz"] is None and not any(w["detected"] for w in r.windows)
+    assert not _names(r.f_m)
+    r = analyse_channel(x, FS, fr, th, f_m_hz=4 * 5000 / 60)        # given: every window ambiguous
+    assert all(w["ambiguous"] and not w["detected"] for w in r.windows) and len(r.windows) == 4
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -263,18 +272,18 @@ def test_a_roller_pass_family_is_not_f_m():
     assert r.f_m["f_m_hz"] is None and not any(w["detected"] for w in r.windows)
     x, fr, th = record(rng, 5600.0, 5600.0, 4.0, locked=fam)
     p = DetectParams(locked_orders=(5.727,))
-    assert analyse_channel(x, FS, fr, th, params=p).f_m["f_m_hz"] is None
+    assert not _names(analyse_channel(x, FS, fr, th, params=p).f_m)
     a = amplitude_for(24.0, 1e-3)
     x2, _, _ = record(rng, 5600.0, 5600.0, 4.0, harmonics=(), f_m=301.0, a_m=a, sb=((-1, a), (1, a)), noise=0.0)
     r = analyse_channel(x + x2, FS, fr, th, params=p)
-    assert r.f_m["f_m_hz"] == pytest.approx(301.0, abs=0.1)
+    assert len(r.f_m["candidates_hz"]) == 1 and r.f_m["candidates_hz"][0] == pytest.approx(301.0, abs=0.1)
 
 
 def test_a_whirl_sum_with_the_roller_pass_is_not_f_m_at_steady_speed():
     """At 5600 rpm the whirl g at 0.4 f_r, its sum with the roller pass f_v − g and that sum's
     ± f_r partners (the 497/590 Hz lines of the simulator's contact), stronger than the
     stator line at 337.6 Hz: the two families are one another's sums with f_v (at one speed
-    neither can be the stator's), f_M is the stator line."""
+    neither can be the stator's), the stator line is the one f_M candidate."""
     rng = np.random.default_rng(10)
     f_r = 5600.0 / 60.0
     f_v = 5.727 * f_r
@@ -286,7 +295,7 @@ def test_a_whirl_sum_with_the_roller_pass_is_not_f_m_at_steady_speed():
     x += 2 * a * np.cos(ph) + a * np.cos(ph - th) + a * np.cos(ph + th)
     p = DetectParams(locked_orders=(5.727,))
     r = analyse_channel(x, FS, fr, th, params=p)
-    assert r.f_m["f_m_hz"] == pytest.approx(337.6, abs=0.1), r.f_m
+    assert len(r.f_m["candidates_hz"]) == 1 and r.f_m["candidates_hz"][0] == pytest.approx(337.6, abs=0.1), r.f_m
     sums = [f["f_hz"] for f in r.families if (f["role"] or "").startswith("sum with")]
     assert any(abs(f - (f_v - 0.4 * f_r)) < 1.0 for f in sums) and any(abs(f - 0.4 * f_r) < 1.0 for f in sums), \
         [(f["f_hz"], f["role"]) for f in r.families]
