@@ -2,8 +2,10 @@
 physics issue states (paper §4.2); at 5600 rpm the ratios against the paper's.
 
 Each run is 1 s settle + 2 s at a steady speed (about a second of wall time once numba has
-compiled), analysed in 1 s windows like `rig diagnose`. Displacement, vertical (y), as the
-paper's Fig. 18. Rows the model does not meet are strict xfails with the measured values.
+compiled), analysed in 1 s windows by the one-window detector (rig.detect.analyse_window:
+at one speed `rig diagnose` names no f_M, a stator line cannot be told from a whirl there).
+Displacement, vertical (y), as the paper's Fig. 18. Rows the model does not meet are strict
+xfails with the measured values.
 """
 
 import numpy as np
@@ -11,8 +13,8 @@ import pytest
 
 from rig import dsp
 from rig.config import load_config
-from rig.detect import DetectParams, line_ratios
-from rig.diagnose import analyse_channel, bearing_orders
+from rig.detect import DetectParams, analyse_window, line_ratios
+from rig.diagnose import bearing_orders
 from sim.calibrate import PAPER_RATIOS_5600, PAPER_SIDEBANDS_SUPPORT3_5600
 from sim.calibrate import line_ratios as calib_line_ratios
 
@@ -36,9 +38,12 @@ def _run(rpm: float, sets=()):
     f_r = res.rpm / 60.0
     ang = dsp.angle_from_rpm(res.rpm, fs)
     out = {"fs": fs, "sim": sim, "res": res, "params": params}
+    n = int(fs)
     for s in STATIONS:
         x = res.y[f"{s}_y"]
-        out[s] = analyse_channel(x, fs, f_r, ang, window_s=1.0, params=params).windows
+        out[s] = [analyse_window(x[i:i + n], fs, f_r[i:i + n], angle_rad=ang[i:i + n], params=params)
+                  for i in range(0, len(x) - n + 1, n)]
+        assert len(out[s]) == 2
     return out
 
 
@@ -80,20 +85,21 @@ def _f_m(run) -> float:
 
 
 def test_supercritical_the_f_m_line_stands_out_at_frame3(at_5600):
+    assert len(at_5600["frame3"]) == 2
     for w in at_5600["frame3"]:
         assert w["f_m_hz"] == pytest.approx(337.6, rel=0.03)          # the 3# Frame local mode
         assert w["ratio_f_m"] > 1.0                                     # dominates the frame
         assert w["snr_f_m_db"] > w["threshold_db"]
 
 
-@pytest.mark.xfail(strict=True, reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured at 5600 rpm, 1 s windows: f_M ± f_r at frame3 "
                    "−7..−2 dB over the floor against an 11.5 dB threshold; at support3 the f_M band is "
                    "broadband (no line in one window, 292 Hz in the other); with a 300 N·s/m "
                    "film f_M ± f_r stand 10–13 dB out but the detector takes a 112 Hz whirl line "
                    "for f_M; see the README (parameter study)")
 def test_supercritical_f_m_and_sidebands_detected_at_frame3_and_support3(at_5600):
     for s in ("frame3", "support3"):
-        assert all(w["detected"] and abs(w["f_m_hz"] - 337.6) < 10 for w in at_5600[s]), s
+        assert len(at_5600[s]) == 2 and all(w["detected"] and abs(w["f_m_hz"] - 337.6) < 10 for w in at_5600[s]), s
 
 
 def test_zero_clearance_no_f_m(at_5600, zero_5600):
@@ -134,7 +140,7 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
     assert 0.85 < ours["ratio_f_m"] / theirs["ratio_f_m"] < 1.25
 
 
-@pytest.mark.xfail(strict=True, reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
                    "support3 6 %, support3 sidebands 8 %/6 % against the paper's 2.5/19.2/101.2 % "
                    "and 52.2/59.7 %; no stator/housing/bearing value of the README's parameter study "
                    "lifts disk2 above 1 %")
