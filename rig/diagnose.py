@@ -1,9 +1,10 @@
-"""`rig diagnose FILE`: a recording in, f_M ± k·f_r and 1X per window and channel out.
+"""`rig diagnose FILE`: a recording in; the run's f_M, its line families, and 1X and
+f_M ± k·f_r per window and channel out.
 
 Layers: :func:`load_channels` (files → arrays; the only place that knows file formats),
-:func:`analyse_channel` (arrays → window results, pure, with the f_M track), and
-:func:`command` (the CLI: summary table, JSON, plots). The per-window analysis itself is
-``rig.detect.analyse_window``, which a live node calls on each block.
+:func:`analyse_run` (arrays → the run-level identification of rig.lines in two passes over
+the windows, channels in forked workers; :func:`analyse_channel` for one channel), and
+:func:`command` (the CLI: summary table, JSON, plots). The rule: docs/diagnostics.md.
 """
 
 from __future__ import annotations

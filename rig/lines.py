@@ -467,7 +467,7 @@ class _Report:
                                  "amp_2x", "phase_2x_deg")}
         out.update(f_m_hz=None, amp_f_m=None, ratio_f_m=None, snr_f_m_db=None, sidebands=[],
                    detected=False, ambiguous=False, threshold_db=_db(t_line), threshold_sideband_db=_db(t_sb))
-        fam = getattr(self, "_family_index", {}).get(channel, {})
+        fam = self._family_index.get(channel, {})
         out["lines"] = [[float(f), _db(s), fam.get(i)] for (f, _, s), i in zip(w["lines"], c.track_of.get(j, []))]
         if f0 is None or f0 not in c.meas.get(j, {}):
             return out
@@ -524,7 +524,6 @@ class _Report:
                          line_significant=st.get("line"),
                          sidebands={str(k): v for k, v in st.get("sidebands", {}).items()})
             out.append(e)
-        self._family_index = getattr(self, "_family_index", {})
         self._family_index[channel] = index
         return out
 
@@ -582,6 +581,7 @@ class RunLines(_Report):
         self.independence = float(independence)
         self.ch: dict[str, _Channel] = {}
         self._carriers: list[dict] = []
+        self._family_index: dict[str, dict[int, int]] = {}    # channel → track → index in families()
 
     # ------------------------------------------------------------ pass 1
     def add_window(self, channel: str, j: int, w: dict) -> None:

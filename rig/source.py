@@ -134,8 +134,10 @@ class RigSource:
         return self.start_ns + int(round(t_s * 1e9))
 
     def prime(self) -> None:
-        """Run the settle and the first block's physics now (a live rig does this before
-        its clock starts); message times are made later, from ``start_ns`` as it is then."""
+        """Run the settle and the first block's physics now, and the model's modes for the
+        meta (a live rig does this before its clock starts); message times are made later,
+        from ``start_ns`` as it is then."""
+        self.model_summary  # noqa: B018 (computed now, not on the clock)
         if getattr(self, "_stream", None) is None:
             self._stream = self.sim.stream(self.profile, block=self.block_steps, settle=self.settle_s,
                                            faults=self.schedule)
