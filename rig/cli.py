@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rig.config import ConfigError, load_config
+from rig.config import ConfigError, is_loopback, load_config
 
 
 class UsageError(ValueError):
@@ -24,6 +24,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = args.config if args.config is not None else args.top_config
         cfg = load_config(config, [*args.top_set, *args.set])
+        _exposure(cfg, [*args.top_set, *args.set])
         return int(args.handler(cfg, args))
     except (ConfigError, UsageError) as e:  # before ValueError: both are ValueErrors
         return _error(str(e))
@@ -112,7 +113,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("diagnose", parents=[common],
                        help="1X, f_M and f_M ± k·f_r per window from a recording")
     p.add_argument("file", metavar="FILE", nargs="?", default=None,
-                   help="recording: .mcap, .npz or .csv (layouts in DESIGN.md)")
+                   help="recording: .mcap, .npz or .csv (layouts in docs/design.md)")
     p.add_argument("--live", action="store_true",
                    help="subscribe to the rig on zenoh and publish reports on rig/<id>/diag/<channel>")
     p.add_argument("--hop", type=float, default=0.5, metavar="S", help="with --live: a report every S s (default 0.5)")
@@ -202,6 +203,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="local process pool (default) or Dask distributed (extra [dask])")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="with --backend dask: scheduler address (default: a LocalCluster of N workers)")
+    for flag, what in (("--tls-ca-file", "CA certificate the scheduler's is checked against"),
+                       ("--tls-cert", "this client's certificate"), ("--tls-key", "its private key")):
+        p.add_argument(flag, metavar="FILE", default=None, help=f"with --scheduler: TLS, {what} (PEM)")
+    p.add_argument("--allow-code-outside-spec", action="store_true",
+                   help="run detector code (file.py:function, module:function) from outside the spec's "
+                        "folder tree too")
     p.set_defaults(handler=_campaign)
     return parser
 
@@ -384,6 +391,15 @@ def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
                            zenoh_config=args.zenoh_config)
 
 
+def _exposure(cfg: dict[str, Any], sets: list[str]) -> None:
+    """A bus endpoint beyond loopback only when the command line names it (``--set``): a
+    shared ``--config`` file cannot open the rig to the network."""
+    ep = cfg["bus"]["endpoint"]
+    if not is_loopback(ep) and not any(s.partition("=")[0].strip() == "bus.endpoint" for s in sets):
+        raise UsageError(f"bus.endpoint '{ep}' (from --config) listens beyond this machine: give it on the "
+                         f"command line (--set bus.endpoint={ep}) to mean it")
+
+
 def _ramp(text: str) -> tuple[float, float]:
     a, sep, b = text.partition(":")
     try:
@@ -431,8 +447,14 @@ def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 def _campaign(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     _readable(args.spec, "SPEC")
+    tls_files = (args.tls_ca_file, args.tls_cert, args.tls_key)
+    if any(tls_files) and not all(tls_files):
+        raise UsageError("--tls-ca-file, --tls-cert and --tls-key go together")
+    for path, flag in zip(tls_files, ("--tls-ca-file", "--tls-cert", "--tls-key")):
+        _readable(path, flag)
     return importlib.import_module("rig.campaign").command(
-        cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler)
+        cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler,
+        allow_code_outside=args.allow_code_outside_spec, tls=tls_files if all(tls_files) else None)
 
 
 # Live monitors (diagnose --live, view) run niced: on 2 cores shared with the rig, the

@@ -70,6 +70,7 @@ class Alarm:
 
 MAX_RATE_HZ = 1e7          # a block claiming more is not from a DAQ: skipped
 MAX_BLOCK = 1 << 20        # samples per block
+MAX_CHANNELS = 32          # channels analysed (the rig has 8): a flood of new names is skipped
 
 
 class LiveAnalyzer:
@@ -126,7 +127,11 @@ class LiveAnalyzer:
             self.skipped += 1
             return []
         c = self.ch.get(m.channel)
+        if c is None and len(self.ch) >= MAX_CHANNELS:
+            self.skipped += 1
+            return []
         if c is None or c.fs != m.sample_rate_hz:
+            self.run.ch.pop(m.channel, None)          # a new rate: its lines start afresh
             c = self.ch[m.channel] = _Channel(m.sample_rate_hz, m.unit,
                                               int(round(self.window_s * m.sample_rate_hz)))
             c.t0_ns = m.t0_ns
