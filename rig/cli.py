@@ -52,6 +52,11 @@ def _main(args: argparse.Namespace) -> int:
         if bus is not None and isinstance(e, bus.BusError):
             return _error(str(e))
         return _internal(e)
+    except BrokenPipeError:
+        # the reader went away (`rig diagnose F | head`): stop quietly, as a command killed
+        # by SIGPIPE does; stdout points at /dev/null so the interpreter's flush says nothing
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as e:
         where = f"'{e.filename}': " if e.filename else ""
         print(f"rig: error: {where}{os_reason(e)}", file=sys.stderr)

@@ -99,7 +99,6 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     the live rig's recorder would write."""
     from rig.config import check_sample_rate
     from rig.source import compile_kernels
-    from sim.calibrate import result_ratios
     from sim.simulate import Profile, Simulator
 
     out = Path(out)
@@ -131,11 +130,20 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     print(f"model: {sim.model.ndof} DOF → {st['reduced_dofs']} (Craig–Bampton, modes to {st['cutoff_hz']:.0f} Hz),"
           f" built in {t_build:.1f} s")
     print(run_line(duration, settle, fs_used, st["wall_s"], events=st["events"], contact=float(res.contact.mean())))
-    if ramp is None:
-        print(f"{'station':10s} {'1X (µm)':>9s} {'f_M (Hz)':>9s} {'f_M/1X':>8s} {'(f_M−f_r)/1X':>13s} {'(f_M+f_r)/1X':>13s}")
-        for s, r in result_ratios(sim, res, rpm, fs_used).items():
-            print(f"{s:10s} {r['amp_1x'] * 1e6:9.3f} {r['f_m_hz']:9.1f} {100 * r['ratio_f_m']:7.1f}% "
-                  f"{100 * r['ratio_lower']:12.1f}% {100 * r['ratio_upper']:12.1f}%")
+    if ramp is None and duration >= 1.0:
+        # the table `rig diagnose F.npz --f-m <frame mode>` prints for the vertical stations:
+        # one analysis, the same defaults
+        from sim.modal import stator_mode
+
+        from .diagnose import diagnose_arrays, format_ratios
+
+        f_frame = stator_mode(sim.model)
+        names = [f"{s}_y" for s in ("disk1", "disk2", "support3", "frame3") if f"{s}_y" in res.y]
+        doc = diagnose_arrays({k: data[k] for k in names}, fs_used, data["rpm"], None,
+                              {"units": {k: "m" for k in names}}, f_m_hz=f_frame, workers=1)
+        print("\n".join(format_ratios(doc)))
+        print(f"(as `rig diagnose {quoted(out)} --f-m {f_frame:.1f} --channels {','.join(names)}` reads it;"
+              f" {f_frame:.1f} Hz: the model's 3# Frame mode)")
     else:
         for s in ("disk1", "disk2", "support3", "frame3"):
             key = f"{s}_y"

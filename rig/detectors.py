@@ -55,7 +55,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
+
+from sim.bearing import defect_orders
 
 from . import detect, dsp
 from .detect import DetectParams
@@ -247,21 +248,6 @@ def order_2x(data: RunData, *, channels=PROBES, window_s: float | None = None,
 
 # ---------------------------------------------------------------- envelope
 
-def envelope_spectrum(x, fs: float, band_hz) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies (Hz) and amplitude spectrum (Hann, peak) of the Hilbert envelope of x
-    band-passed to ``band_hz`` (4th-order Butterworth, zero phase): the bearing analyst's
-    envelope (demodulation) spectrum."""
-    x = np.asarray(x, float)
-    lo, hi = float(band_hz[0]), float(band_hz[1])
-    if not 0 < lo < hi < 0.5 * fs:
-        raise ValueError(f"band_hz must be 0 < lo < hi < fs/2 (got {band_hz})")
-    sos = signal.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
-    e = np.abs(signal.hilbert(signal.sosfiltfilt(sos, x - x.mean())))
-    e = e - e.mean()
-    w = np.hanning(len(e))
-    return np.fft.rfftfreq(len(e), 1.0 / fs), np.abs(np.fft.rfft(e * w)) * (2.0 / w.sum())
-
-
 def envelope(data: RunData, *, channels=("support3_v", "support3_h"), window_s: float | None = None,
              band_hz=(1000.0, 5000.0), order: float | None = None, harmonics: int = 3
              ) -> Iterator[Detection]:
@@ -273,13 +259,13 @@ def envelope(data: RunData, *, channels=("support3_v", "support3_h"), window_s: 
         b = cfg.get("bearing3")
         if not b:
             raise ValueError("detector envelope: give order (no bearing3 in the config)")
-        order = 0.5 * b["rollers"] * (1.0 - b["roller_diameter"] / b["pitch_diameter"])
+        order = defect_orders(int(b["rollers"]), b["roller_diameter"], b["pitch_diameter"])["BPFO"]
     f_r, _ = data.speed_and_angle()
     xs = {c: data.channel(c) for c in _present(data, channels)}
 
     def one(c: str, w: slice, t_end: float) -> Detection:
         f0 = float(order * np.mean(f_r[w]))
-        f, a = envelope_spectrum(xs[c][w], data.fs_hz, band_hz)
+        f, a = dsp.envelope_spectrum(xs[c][w], data.fs_hz, band_hz=band_hz)
         df = f[1]
         floor = np.median(a[(f > 0.5 * f0) & (f < 6 * f0)]) + 1e-300
         best, fb = -math.inf, None

@@ -27,7 +27,7 @@ from . import detect, dsp
 from .detect import DetectParams, line_ratios
 from .lines import RunLines, SteadyAverage
 
-RESERVED = {"fs", "t", "time", "rpm", "keyphasor"}
+RESERVED = {"fs", "t", "time", "rpm", "keyphasor", "units", "start_ns"}
 
 
 def _is_sim_truth(name: str) -> bool:
@@ -97,6 +97,7 @@ def _load_mcap(p: Path, channels):
     kp = log.keyphasor_s - t0 if len(log.keyphasor_s) else None
     model = log.meta.get("model") if isinstance(log.meta.get("model"), dict) else {}
     meta = {"source": "mcap", "samples_bridged": bridged, "model_frame_mode_hz": model.get("frame_mode_hz"),
+            "config": log.meta.get("config") if isinstance(log.meta.get("config"), dict) else None,
             "missing_blocks": {k: c.missing_blocks for k, c in log.channels.items() if c.missing_blocks},
             "units": {k: c.unit for k, c in log.channels.items()}}
     return chans, fs, rpm, kp, meta
@@ -151,7 +152,23 @@ def _load_npz(p: Path):
         chans[k] = v
     rpm, kp = _speed(p, rpm, kp, n)
     source = "rig simulate" if any(_is_sim_truth(k) for k in data) else "npz"
-    return chans, fs, rpm, kp, {"format": "npz", "source": source, "skipped": skipped}
+    return chans, fs, rpm, kp, {"format": "npz", "source": source, "skipped": skipped,
+                                "units": _npz_units(data, chans, source)}
+
+
+def _npz_units(data: dict, chans: dict, source: str) -> dict[str, str]:
+    """Each channel's unit: the ``units`` JSON of `rig export`, the simulator's layout
+    (``<station>_<y|z>`` m, ``..._vel`` m/s), or '' where the file does not say."""
+    if "units" in data and data["units"].shape == ():
+        try:
+            given = json.loads(str(data["units"]))
+        except ValueError:
+            given = {}
+        if isinstance(given, dict):
+            return {k: str(given.get(k, "")) for k in chans}
+    if source == "rig simulate":
+        return {k: "m/s" if k.endswith("_vel") else "m" for k in chans}
+    return {k: "" for k in chans}
 
 
 def _load_csv(p: Path):
@@ -457,16 +474,57 @@ def precession_at(x_v, x_h, fs: float, windows: list[dict], f_m_hz: float | None
             "f_m_hz": f_m_hz, "windows": len(rows)}
 
 
-def bearing_orders(cfg: dict) -> tuple[float, ...]:
-    """Roller-pass orders Z·f_c/f_r = Z/2·(1 − d_b/d_m) of the rig's clearance CRBs (the
-    speed-locked lines a rolling bearing makes, with their combinations)."""
-    out = []
+ENVELOPE_BAND_HZ = (1000.0, 5000.0)   # chosen: above the rotor's and the 3# Frame's modes, below
+                                     # the pickups' 2 kHz-rated upper range's roll-off and fs/2
+
+
+def envelope_at(x, fs: float, windows: list[dict], orders: dict[str, float], *,
+                band_hz: tuple[float, float] = ENVELOPE_BAND_HZ, max_windows: int = 32) -> dict:
+    """The envelope spectrum's lines at a bearing's kinematic frequencies (``orders`` × f_r
+    of each window): per name the median over (at most ``max_windows`` of) the windows of
+    the line's SNR (dB) over the median of the envelope spectrum between half the lowest
+    and 1.5 times the highest of them, and of its frequency (Hz)."""
+    rows: dict[str, list[tuple[float, float]]] = {k: [] for k in orders}
+    for w, i0, i1 in _spread_windows(windows, fs, max_windows):
+        f, a = dsp.envelope_spectrum(x[i0:i1], fs, band_hz=band_hz)
+        fr = w["f_r_hz"]
+        lo, hi = 0.5 * min(orders.values()) * fr, 1.5 * max(orders.values()) * fr
+        floor = float(np.median(a[(f > lo) & (f < hi)])) + 1e-300
+        df = f[1] - f[0]
+        for name, order in orders.items():
+            j = int(round(order * fr / df))
+            if not 2 <= j < len(a) - 2:
+                continue
+            j = j - 2 + int(np.argmax(a[j - 2:j + 3]))
+            rows[name].append((20.0 * math.log10(a[j] / floor), float(f[j])))
+    out = {}
+    for name, r in rows.items():
+        if r:
+            snr = [v[0] for v in r]
+            out[name] = {"snr_db": float(np.median(snr)), "f_hz": float(np.median([v[1] for v in r])),
+                         "order": orders[name]}
+    return out
+
+
+def crb_defect_orders(cfg: dict) -> dict[str, dict[str, float]]:
+    """Each clearance CRB's kinematic orders (FTF, BPFO, BPFI, BSF: sim.bearing.defect_orders)
+    by bearing name, from the config."""
+    from sim.bearing import defect_orders
+
+    out = {}
     for key, sup in cfg.items():
         if key.startswith("support") and isinstance(sup, dict) and sup.get("bearing") == "crb":
-            b = cfg.get("bearing" + key[len("support"):], {})
+            name = "bearing" + key[len("support"):]
+            b = cfg.get(name, {})
             if {"rollers", "roller_diameter", "pitch_diameter"} <= set(b):
-                out.append(0.5 * b["rollers"] * (1.0 - b["roller_diameter"] / b["pitch_diameter"]))
-    return tuple(out)
+                out[name] = defect_orders(int(b["rollers"]), b["roller_diameter"], b["pitch_diameter"])
+    return out
+
+
+def bearing_orders(cfg: dict) -> tuple[float, ...]:
+    """Roller-pass orders Z·f_c/f_r of the rig's clearance CRBs (the speed-locked lines a
+    rolling bearing makes, with their combinations)."""
+    return tuple(o["BPFO"] for o in crb_defect_orders(cfg).values())
 
 
 def diagnose_file(path, *, channels=None, window_s: float = 1.0,
@@ -479,11 +537,13 @@ def diagnose_file(path, *, channels=None, window_s: float = 1.0,
 
 def diagnose_arrays(chans: dict, fs: float, rpm, keyphasor_s, meta: dict, *, window_s: float = 1.0,
                     params: DetectParams = DetectParams(), f_m_hz: float | None = None,
-                    workers: int = 2) -> dict:
+                    workers: int = 2, bearings: dict[str, dict[str, float]] | None = None) -> dict:
     """The output of load_channels analysed: per-channel windows, summaries, the rig's f_M
     (``f_m_hz`` if given, e.g. the stator mode of `rig modal`, else where it was found)
-    and the ratios at it. Channels run in ``workers`` forked processes (they share the
-    arrays copy-on-write)."""
+    and the ratios at it; with ``bearings`` (name → kinematic orders, :func:`crb_defect_orders`)
+    the envelope spectrum of the casing channels (velocity or acceleration; every channel
+    when the file gives no units) at those orders. Channels run in ``workers`` forked
+    processes (they share the arrays copy-on-write)."""
     n = len(next(iter(chans.values())))
     if window_s * fs > n:
         raise ValueError(f"{meta.get('file', 'data')}: --window {window_s:g} s is longer than "
@@ -491,6 +551,9 @@ def diagnose_arrays(chans: dict, fs: float, rpm, keyphasor_s, meta: dict, *, win
     f_r, angle = speed_and_angle(n, fs, rpm, keyphasor_s)
     r = analyse_run(chans, fs, f_r, angle, window_s=window_s, params=params, f_m_hz=f_m_hz, workers=workers)
     results, summary = r["windows"], r["summary"]
+    units = meta.get("units") or {}
+    for name in summary:
+        summary[name]["unit"] = units.get(name, "")
     f_m = _f_m_doc(r["f_m"], meta.get("model_frame_mode_hz"))
     f_ref = f_m["f_m_hz"]
     if f_ref is not None:
@@ -501,12 +564,19 @@ def diagnose_arrays(chans: dict, fs: float, rpm, keyphasor_s, meta: dict, *, win
             summary[name]["at_f_m"] = ratios_at(chans[name], fs, f_r, angle, sel, f_ref, params)
     precession = {f"{a}/{b}": precession_at(chans[a], chans[b], fs, results[a], f_ref)
                   for a, b in probe_pairs(chans)}
+    envelope = None
+    if bearings and ENVELOPE_BAND_HZ[1] < 0.5 * fs:
+        casing = [c for c in chans if units.get(c, "") in ("m/s", "m/s^2", "m/s²")] or \
+            ([] if any(units.values()) else list(chans))
+        name, orders = next(iter(bearings.items()))
+        envelope = {"band_hz": list(ENVELOPE_BAND_HZ), "bearing": name, "orders": orders,
+                    "channels": {c: envelope_at(chans[c], fs, results[c], orders) for c in casing}}
     return {"file": meta.get("file"), "format": meta.get("format"), "source": meta.get("source"),
             "fs_hz": fs, "duration_s": n / fs, "window_s": window_s,
             "speed_from": "keyphasor" if keyphasor_s is not None else "rpm",
             "params": params.as_dict(), "f_m": f_m, "f_m_reference_hz": f_ref,
             "families": run_families(r["families"], fs / int(round(window_s * fs))),
-            "summary": summary, "precession": precession, "windows": results}
+            "summary": summary, "precession": precession, "envelope": envelope, "windows": results}
 
 
 # ---------------------------------------------------------------- the command
@@ -526,7 +596,9 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
         json_path = _out_file(json_out, "--json")
         plot_dir = _out_dir(plots_dir) if plots_dir else (json_path.parent if json_path else None)
         data = load_channels(file, channels)
-        doc = diagnose_arrays(*data, window_s=window_s, params=params, f_m_hz=f_m_hz)
+        rig_cfg = data[4].get("config") if isinstance(data[4].get("config"), dict) else cfg
+        doc = diagnose_arrays(*data, window_s=window_s, params=params, f_m_hz=f_m_hz,
+                              bearings=crb_defect_orders(rig_cfg))
     except ValueError as e:
         raise ValueError(f"input: {e}") from None
     print(format_table(doc))
@@ -538,7 +610,8 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
 
         chans, fs, rpm, kp, _ = data
         f_r, _ = speed_and_angle(len(next(iter(chans.values()))), fs, rpm, kp)
-        for p in diagnose_plots(doc, chans, fs, f_r * 60.0, plot_dir):
+        stem = json_path.stem if json_path is not None else None
+        for p in diagnose_plots(doc, chans, fs, f_r * 60.0, plot_dir, stem=stem):
             print(f"wrote {p}")
     elif json_path is None:
         print("(no plots: give --json OUT or --plots DIR)")
@@ -607,8 +680,41 @@ def _clean(v):
     return v
 
 
+def with_unit(v, unit: str) -> str:
+    """An amplitude with its unit, scaled as a machinery engineer reads it (µm, mm/s);
+    '(no unit)' where the file gave none."""
+    if v is None:
+        return "—"
+    scale = {"m": (1e6, "µm"), "m/s": (1e3, "mm/s")}.get(unit)
+    if scale:
+        return f"{v * scale[0]:.4g} {scale[1]}"
+    return f"{v:.4g} {unit}" if unit else f"{v:.4g} (no unit)"
+
+
 def _pct(v) -> str:
     return "—" if v is None else f"{100 * v:.1f} %"
+
+
+def format_ratios(doc: dict) -> list[str]:
+    """The table of the lines at the run's f_M and f_M ± f_r, as ratios to 1X (with 1X in
+    the channel's unit), per channel: the paper's Fig. 18 figures."""
+    f_ref = doc.get("f_m_reference_hz")
+    if f_ref is None:
+        return ["(no f_M: give --f-m HZ, e.g. the stator mode of `rig modal`, for the ratios at it)"]
+    lines: list[str] = []
+    used = sorted({(s.get("at_f_m") or {}).get("windows", 0) for s in doc["summary"].values()} - {0})
+    n_txt = "–".join(str(v) for v in (used[0], used[-1])) if len(used) > 1 else (str(used[0]) if used else "0")
+    where = "where f_M ± f_r was detected" if any(s["windows_detected"] for s in doc["summary"].values()) \
+        else "(f_M ± f_r detected in none: all windows)"
+    lines += [f"at the run's f_M = {f_ref:.1f} Hz (ratios to 1X, median over {n_txt} windows {where}):",
+              f"{'channel':16s} {'1X (peak)':>14s} {'f_M/1X':>9s} {'(f_M−f_r)/1X':>13s} "
+              f"{'(f_M+f_r)/1X':>13s}"]
+    for name, s in doc["summary"].items():
+        a = s.get("at_f_m") or {}
+        amp = with_unit(a.get("amp_1x"), s.get("unit", ""))
+        lines.append(f"{name:16s} {amp:>14s} {_pct(a.get('ratio_f_m')):>9s} "
+                     f"{_pct(a.get('ratio_lower')):>13s} {_pct(a.get('ratio_upper')):>13s}")
+    return lines
 
 
 def format_table(doc: dict) -> str:
@@ -659,19 +765,7 @@ def format_table(doc: dict) -> str:
                          f"{', …' if len(e['channels']) > 3 else ''}]")
         if len(fams) > 12:
             lines.append(f"… {len(fams) - 12} more in the JSON")
-    f_ref = doc.get("f_m_reference_hz")
-    if f_ref is None:
-        lines += ["", "(no f_M: give --f-m HZ, e.g. the stator mode of `rig modal`, for the ratios at it)"]
-    else:
-        lines += ["", f"at the run's f_M = {f_ref:.1f} Hz (ratios to 1X, median over up to 32 windows "
-                      "where f_M ± f_r was detected, all windows if none):",
-                  f"{'channel':16s} {'1X (peak)':>11s} {'f_M/1X':>9s} {'(f_M−f_r)/1X':>13s} "
-                  f"{'(f_M+f_r)/1X':>13s}"]
-        for name, s in doc["summary"].items():
-            a = s.get("at_f_m") or {}
-            amp = f"{a['amp_1x']:11.4g}" if a.get("amp_1x") is not None else f"{'—':>11s}"
-            lines.append(f"{name:16s} {amp} {_pct(a.get('ratio_f_m')):>9s} "
-                         f"{_pct(a.get('ratio_lower')):>13s} {_pct(a.get('ratio_upper')):>13s}")
+    lines += [""] + format_ratios(doc)
     if doc.get("precession"):
         lines += ["", "precession (full spectrum of each probe pair, reverse/forward):",
                   f"{'pair':30s} {'1X':>8s} {'f_M':>8s}"]
@@ -679,4 +773,15 @@ def format_table(doc: dict) -> str:
             def rf(a, b):
                 return f"{pr[b] / pr[a]:8.2f}" if pr.get(a) and pr.get(b) is not None else f"{'—':>8s}"
             lines.append(f"{pair:30s} {rf('forward_1x', 'reverse_1x')} {rf('forward_f_m', 'reverse_f_m')}")
+    env = doc.get("envelope")
+    if env and env["channels"]:
+        names = list(env["orders"])
+        lines += ["", f"envelope spectrum ({env['band_hz'][0]:g}–{env['band_hz'][1]:g} Hz band) at {env['bearing']}'s "
+                      f"kinematic orders, dB over the envelope floor (median of the windows; a healthy "
+                      f"bearing shows its own lines, e.g. BPFI from a load turning with the shaft):",
+                  f"{'channel':16s} " + " ".join(f"{n + ' ' + format(env['orders'][n], '.3f') + 'X':>14s}" for n in names)]
+        for ch, r in env["channels"].items():
+            cells = [f"{r[n]['snr_db']:.1f} ({r[n]['f_hz']:.0f} Hz)" if n in r
+                     else "—" for n in names]
+            lines.append(f"{ch:16s} " + " ".join(f"{c:>14s}" for c in cells))
     return "\n".join(lines)

@@ -455,3 +455,21 @@ def full_spectrum(x_lead, x_lag, fs: float, *, window: str | tuple = "hann"
     f = np.arange(m + 1) * fs / n
     k = np.arange(m + 1)
     return f, Z[k], Z[(-k) % n]
+
+
+# ---------------------------------------------------------------- envelope (demodulation)
+
+def envelope_spectrum(x, fs: float, *, band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies (Hz) and amplitude spectrum (Hann, peak units of x) of the Hilbert
+    envelope of x band-passed to ``band_hz`` (4th-order Butterworth, zero phase): the
+    bearing analyst's envelope spectrum, where a defect's impacts show at its pass
+    frequency whatever resonance they ring."""
+    x = _signal(x)
+    lo, hi = float(band_hz[0]), float(band_hz[1])
+    if not 0 < lo < hi < 0.5 * fs:
+        raise ValueError(f"band_hz must be 0 < lo < hi < fs/2 (got {band_hz})")
+    sos = signal.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
+    e = np.abs(signal.hilbert(signal.sosfiltfilt(sos, x - x.mean())))
+    e = e - e.mean()
+    w = np.hanning(len(e))
+    return np.fft.rfftfreq(len(e), 1.0 / fs), np.abs(np.fft.rfft(e * w)) * (2.0 / w.sum())

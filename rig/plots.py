@@ -59,15 +59,18 @@ def channel_units(doc: dict) -> dict[str, str]:
             for name in doc["windows"]}
 
 
-def plot_names(doc: dict) -> dict[str, str]:
-    """The file names of `rig diagnose`'s images, after the recording they show
-    (``<stem>_waterfall_<channel>.png``, ``<stem>_bode.png``): the plots of two recordings
-    analysed into one folder stay apart."""
-    stem = Path(doc.get("file") or "diagnose").stem
-    return {**{name: f"{stem}_waterfall_{name}.png" for name in doc["windows"]}, "bode": f"{stem}_bode.png"}
+def plot_names(doc: dict, stem: str | None = None) -> dict[str, str]:
+    """The file names of `rig diagnose`'s images (``<stem>_waterfall_<channel>.png``,
+    ``<stem>_bode.png``), after ``stem`` (the JSON file's, when one is written) or the
+    recording they show: two analyses into one folder stay apart."""
+    stem = stem or Path(doc.get("file") or "diagnose").stem
+    env = (doc.get("envelope") or {}).get("channels") or {}
+    return {**{name: f"{stem}_waterfall_{name}.png" for name in doc["windows"]}, "bode": f"{stem}_bode.png",
+            **{f"envelope {name}": f"{stem}_envelope_{name}.png" for name in env}}
 
 
-def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: Path) -> list[Path]:
+def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: Path,
+                   stem: str | None = None) -> list[Path]:
     """`rig diagnose` images: per channel a waterfall (rpm–frequency map, or time–frequency
     at steady speed) with the orders n·f_r and the f_M ± k·f_r found marked, and one Bode
     plot (1X amplitude and phase lag against rpm), one column per unit (m and m/s never
@@ -76,7 +79,7 @@ def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: 
 
     plt = _plt()
     out_dir = Path(out_dir)
-    names, units = plot_names(doc), channel_units(doc)
+    names, units = plot_names(doc, stem), channel_units(doc)
     paths = []
     nper = max(64, int(round(doc["window_s"] * fs)))
     steady = np.ptp(rpm) < 100.0
@@ -169,4 +172,43 @@ def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: 
     fig.savefig(p, dpi=100)
     plt.close(fig)
     paths.append(p)
+    env = doc.get("envelope") or {}
+    for name in env.get("channels") or {}:
+        paths.append(envelope_plot(np.asarray(chans[name], float), fs, doc["windows"][name], env, name, units[name],
+                                   out_dir / names[f"envelope {name}"]))
     return paths
+
+
+def envelope_plot(x: np.ndarray, fs: float, windows: list[dict], env: dict, name: str, unit: str,
+                  path: Path) -> Path:
+    """The envelope spectrum of one channel against order (each window's spectrum over its
+    own f_r, averaged: a ramp's lines stay sharp), with the bearing's kinematic orders and
+    their first three harmonics as cursors."""
+    from .dsp import envelope_spectrum
+
+    plt = _plt()
+    grid = np.linspace(0.0, 3.2 * max(env["orders"].values()), 2000)
+    acc, n = np.zeros_like(grid), 0
+    for w in windows:
+        i0, i1 = int(round(w["t_start"] * fs)), int(round(w["t_end"] * fs))
+        f, a = envelope_spectrum(x[i0:i1], fs, band_hz=tuple(env["band_hz"]))
+        acc += np.interp(grid, f / w["f_r_hz"], a ** 2, right=0.0)
+        n += 1
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    ax.semilogy(grid, np.sqrt(acc / max(n, 1)) + 1e-30, lw=0.8, color="k")
+    colors = {"FTF": "tab:gray", "BPFO": "tab:red", "BPFI": "tab:blue", "BSF": "tab:green"}
+    for label, order in env["orders"].items():
+        for k in (1, 2, 3):
+            ax.axvline(k * order, color=colors.get(label, "tab:purple"), lw=0.8, ls="--" if k > 1 else "-",
+                       alpha=0.8, label=f"{label} {order:.3f}X" if k == 1 else None)
+    ax.set_xlabel("order (frequency / shaft speed)")
+    ax.set_ylabel(f"envelope amplitude ({unit}, peak)" if unit else "envelope amplitude (peak)")
+    ax.set_title(f"{name}: envelope spectrum ({env['band_hz'][0]:g}–{env['band_hz'][1]:g} Hz band)\n"
+                 f"{env['bearing']}'s kinematic orders: — 1st, -- 2nd and 3rd harmonics", fontsize=10)
+    ax.set_xlim(0, grid[-1])
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -39,6 +39,17 @@ from numba import njit
 from .model import CRBParams
 
 
+def defect_orders(rollers: int, roller_diameter: float, pitch_diameter: float) -> dict[str, float]:
+    """The rolling bearing's kinematic frequencies as orders of the shaft speed (inner race
+    turning, outer race fixed, contact angle 0, no slip): the cage FTF = ½(1 − d_b/d_m)
+    (eq. 16's ω_c/ω), the outer-race pass BPFO = Z·FTF, the inner-race pass
+    BPFI = Z (1 − FTF) and the roller spin BSF = (d_m / 2d_b)(1 − (d_b/d_m)²)."""
+    ratio = roller_diameter / pitch_diameter
+    ftf = 0.5 * (1.0 - ratio)
+    return {"FTF": ftf, "BPFO": rollers * ftf, "BPFI": rollers * (1.0 - ftf),
+            "BSF": 0.5 / ratio * (1.0 - ratio * ratio)}
+
+
 def slice_table(p: CRBParams) -> tuple[np.ndarray, np.ndarray, float]:
     """Slice centres x_k (m), crown drops 2 h(x_k) (m) and the slice factor K Δl^(8/9)."""
     dl = p.roller_length / p.slices

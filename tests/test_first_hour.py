@@ -401,3 +401,180 @@ def test_diagnose_images_say_their_units_and_are_named_after_their_recording(tmp
     one = matplotlib.image.imread(tmp_path / "a_waterfall_disk1_v.png")
     bode = matplotlib.image.imread(tmp_path / "a_bode.png")
     assert bode.shape[1] > 1.8 * one.shape[1]               # a column per unit
+
+
+# ---------------------------------------------------------------- rig diagnose's own output
+
+def _pickup_with_spall(fs: float, n: int, f_r: float, order: float, rng) -> np.ndarray:
+    """A casing pickup's velocity: impacts at order·f_r each ringing a 3 kHz resonance,
+    over a little noise (m/s)."""
+    t = np.arange(n) / fs
+    x = 1e-6 * rng.standard_normal(n)
+    ring = np.exp(-t[:200] * 3000.0) * np.sin(2 * np.pi * 3000.0 * t[:200])
+    for t_hit in np.arange(0.0, n / fs - 0.01, 1.0 / (order * f_r)):
+        i = int(t_hit * fs)
+        x[i:i + 200] += 1e-4 * ring[: len(x[i:i + 200])]
+    return x + 1e-3 * np.sin(2 * np.pi * f_r * t)
+
+
+def test_the_envelope_spectrum_reads_a_modulation_index():
+    """A 3 kHz carrier of 2 units amplitude-modulated at 100 Hz with index 0.5: its
+    envelope's 100 Hz line is 0.5 · 2 = 1 unit."""
+    from rig.dsp import envelope_spectrum
+
+    fs, n = 25600.0, 25600
+    t = np.arange(n) / fs
+    x = 2.0 * (1 + 0.5 * np.cos(2 * np.pi * 100 * t)) * np.cos(2 * np.pi * 3000 * t)
+    f, a = envelope_spectrum(x, fs, band_hz=(1000.0, 5000.0))
+    k = int(np.argmin(abs(f - 100)))
+    assert a[k] == pytest.approx(1.0, rel=0.05)
+    assert np.max(a[(f > 150) & (f < 2000)]) < 0.02
+    with pytest.raises(ValueError, match="band_hz"):
+        envelope_spectrum(x, fs, band_hz=(1000.0, 20000.0))
+
+
+def test_diagnose_shows_the_envelope_at_the_bearings_kinematic_orders():
+    """Impacts at BPFO stand out of the envelope spectrum at BPFO on the pickup that has
+    them (and not at BPFI); a pickup of noise shows nothing; probes (m) get no envelope."""
+    from rig.config import load_config
+    from rig.diagnose import crb_defect_orders, diagnose_arrays, format_table
+
+    rng = np.random.default_rng(3)
+    fs, n, rpm = 25600.0, 25600 * 3, 3000.0
+    orders = crb_defect_orders(load_config())
+    chans = {"support3_v": _pickup_with_spall(fs, n, rpm / 60, orders["bearing3"]["BPFO"], rng),
+             "frame3_v": 1e-6 * rng.standard_normal(n), "disk1_v": 1e-6 * rng.standard_normal(n)}
+    meta = {"units": {"support3_v": "m/s", "frame3_v": "m/s", "disk1_v": "m"}}
+    doc = diagnose_arrays(chans, fs, np.full(n, rpm), None, meta, bearings=orders, workers=1)
+    env = doc["envelope"]["channels"]
+    assert set(env) == {"support3_v", "frame3_v"}
+    assert env["support3_v"]["BPFO"]["snr_db"] > 30 and env["support3_v"]["BPFI"]["snr_db"] < 12
+    assert env["support3_v"]["BPFO"]["f_hz"] == pytest.approx(orders["bearing3"]["BPFO"] * rpm / 60, abs=1.5)
+    assert max(v["snr_db"] for v in env["frame3_v"].values()) < 12
+    table = format_table(doc)
+    assert "envelope spectrum" in table and "BPFO 5.727X" in table
+
+
+def test_diagnose_prints_every_amplitude_with_its_unit_and_the_windows_it_used(tmp_path):
+    """The ratio table's 1X column says µm or mm/s (never bare m next to m/s), the JSON
+    gives each channel's unit, and the table names the number of windows it took."""
+    import json
+
+    from rig.diagnose import command
+
+    fs, n = 2560.0, 2560 * 3
+    t = np.arange(n) / fs
+    path = tmp_path / "rec.npz"
+    np.savez(path, fs=fs, rpm=np.full(n, 3000.0), units=np.str_(json.dumps({"a_v": "m", "b_v": "m/s"})),
+             a_v=4e-6 * np.sin(2 * np.pi * 50 * t), b_v=2e-3 * np.sin(2 * np.pi * 50 * t))
+    out = tmp_path / "rec.json"
+    import contextlib
+    import io
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert command({}, str(path), json_out=str(out), f_m_hz=300.0) == 0
+    text = buf.getvalue()
+    assert "4 µm" in text and "2 mm/s" in text, text
+    assert "median over 3 windows" in text and "up to 32" not in text
+    doc = json.loads(out.read_text())
+    assert doc["summary"]["a_v"]["unit"] == "m" and doc["summary"]["b_v"]["unit"] == "m/s"
+
+
+def test_two_json_outputs_in_one_folder_keep_their_own_images(tmp_path):
+    from rig.diagnose import command
+
+    fs, n = 2560.0, 2560 * 2
+    t = np.arange(n) / fs
+    path = tmp_path / "rec.npz"
+    np.savez(path, fs=fs, rpm=np.full(n, 3000.0), a_v=1e-6 * np.sin(2 * np.pi * 50 * t))
+    for j in ("one", "two"):
+        assert command({}, str(path), json_out=str(tmp_path / f"{j}.json")) == 0
+    names = {p.name for p in tmp_path.glob("*.png")}
+    assert {"one_bode.png", "two_bode.png", "one_waterfall_a_v.png", "two_waterfall_a_v.png"} <= names
+
+
+def test_diagnose_into_a_closed_pipe_stops_quietly(tmp_path, monkeypatch, capsys):
+    """`rig diagnose F | head -1`: no 'Broken pipe' error, the exit status of a command
+    stopped by SIGPIPE."""
+    import os
+
+    fs, n = 2560.0, 2560 * 2
+    t = np.arange(n) / fs
+    path = tmp_path / "rec.npz"
+    np.savez(path, fs=fs, rpm=np.full(n, 3000.0), a_v=1e-6 * np.sin(2 * np.pi * 50 * t))
+    r, w = os.pipe()
+    os.close(r)                                        # the reader is gone
+    out = os.fdopen(w, "w", buffering=1)
+    monkeypatch.setattr(sys, "stdout", out)
+    try:
+        assert main(["diagnose", str(path)]) == 141
+    finally:
+        monkeypatch.undo()
+        out.close()
+    assert "error" not in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_simulate_prints_the_table_rig_diagnose_reads_from_its_file(tmp_path):
+    """One analysis: the ratio table `rig simulate --out F.npz` prints is the one
+    `rig diagnose F.npz --f-m <frame mode> --channels <its stations>` prints."""
+    out = tmp_path / "s.npz"
+    sim = subprocess.run([sys.executable, "-m", "rig", "simulate", "--rpm", "5600", "--duration", "2",
+                          "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert sim.returncode == 0, sim.stderr
+    hint = [ln for ln in sim.stdout.splitlines() if ln.startswith("(as `rig diagnose")][0]
+    argv = shlex.split(hint[len("(as `"):hint.index("` reads it")])[1:]
+    diag = subprocess.run([sys.executable, "-m", "rig", *argv], capture_output=True, text=True, cwd=ROOT,
+                          timeout=600)
+    assert diag.returncode == 0, diag.stderr
+
+    def table(text):
+        lines = text.splitlines()
+        i = next(k for k, ln in enumerate(lines) if ln.startswith("at the run's f_M"))
+        return lines[i:i + 6]
+
+    assert table(sim.stdout) == table(diag.stdout)
+    assert "µm" in table(sim.stdout)[2]
+
+
+HEALTHY = sorted(p for p in (ROOT / "examples" / "scenarios").glob("*.toml")
+                 if '"bearing3.clearance" = 0.0' in p.read_text() and 'type = "clearance"' not in p.read_text())
+
+
+def test_the_healthy_examples_are_found():
+    assert {"healthy_supercritical.toml", "outer_race.toml"} <= {p.name for p in HEALTHY}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", HEALTHY, ids=lambda p: p.stem)
+def test_no_healthy_example_scenario_raises_the_f_m_verdict(scenario, tmp_path):
+    """A rig without clearance (some with other faults) never reports f_M ± f_r with the
+    default options (the outer-race spall did at 746 / 1632 Hz, the healthy rig at
+    2062 / 2155 Hz, before the run-level decision)."""
+    import json
+
+    out, js = tmp_path / "h.mcap", tmp_path / "h.json"
+    r = subprocess.run([sys.executable, "-m", "rig", "simulate", "--scenario", str(scenario), "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "rig", "diagnose", str(out), "--json", str(js)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(js.read_text())
+    assert doc["windows"] and all(len(ws) > 0 for ws in doc["windows"].values())
+    assert sum(w["detected"] for ws in doc["windows"].values() for w in ws) == 0
+
+
+@pytest.mark.slow
+def test_the_outer_race_scenario_shows_bpfo_in_the_envelope_spectrum(tmp_path):
+    import json
+
+    out, js = tmp_path / "o.mcap", tmp_path / "o.json"
+    scen = ROOT / "examples" / "scenarios" / "outer_race.toml"
+    assert subprocess.run([sys.executable, "-m", "rig", "simulate", "--scenario", str(scen), "--out", str(out)],
+                          capture_output=True, cwd=ROOT, timeout=900).returncode == 0
+    assert subprocess.run([sys.executable, "-m", "rig", "diagnose", str(out), "--json", str(js)],
+                          capture_output=True, cwd=ROOT, timeout=900).returncode == 0
+    env = json.loads(js.read_text())["envelope"]["channels"]
+    assert env["support3_v"]["BPFO"]["snr_db"] > 30
+    assert (js.parent / "o_envelope_support3_v.png").is_file()
