@@ -730,9 +730,10 @@ def format_table(doc: dict) -> str:
                 "given": "given with --f-m"}.get(fm.get("kind"), fm.get("kind"))
         lines.append(f"run's f_M = {fm['f_m_hz']:.1f} Hz: {what}{beside}")
     elif fm.get("steady_run"):
-        cands = ", ".join(f"{f:.1f}" for f in fm.get("candidates_hz", [])[:6]) or "none"
+        cands = ", ".join(f"{f:.1f}" for f in fm.get("candidates_hz", [])[:6])
+        cands = f"{cands} Hz (a speed change decides; or --f-m)" if cands else "none"
         lines.append(f"run's f_M: not named — at one speed a stator line cannot be told from a whirl or an "
-                     f"order; fixed lines that could be f_M: {cands} Hz (a speed change decides; or --f-m){beside}")
+                     f"order; fixed lines that could be f_M: {cands}{beside}")
     else:
         lines.append(f"run's f_M: none — no line stayed fixed in frequency while the speed changed{beside}")
     hdr = (f"{'channel':16s} {'windows':>8s} {'detected':>8s} {'line':>5s} {'ambig.':>6s}  "
