@@ -1460,7 +1460,7 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
              bind: str, port: int, web_port: int, memory_limit: str, opt: ViewOptions,
              duration_s: float | None, exit_when_finished: bool, zenoh_config: str | None) -> int:
     """``rig view``: pick where it shows, then build the recording from a log or the bus."""
-    from .nodes import stop_on_signals
+    from .nodes import exit_code, stop_on_signals
 
     mode = mode or default_mode(bool(from_paths))
     if mode == "save" and save is None:
@@ -1470,6 +1470,7 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
     sink = open_sink(mode, opt=opt, save=save, bind=bind, port=port, web_port=web_port,
                      memory_limit=memory_limit, name=name)
     print(f"view: {'web viewer at ' if mode == 'web' else ''}{sink.where}", file=sys.stderr, flush=True)
+    reason = ""
     try:
         if from_paths:
             s = view_log(from_paths, cfg, sink, opt=opt)
@@ -1496,8 +1497,9 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
                   f"({s['diag_bad']} skipped); "
                   f"memory {s['rss_start_mb']:.0f} → {s['rss_mb']:.0f} MB; finished: {s['reason'] or 'stopped'}",
                   file=sys.stderr)
+            reason = s["reason"] or ""
     finally:
         sink.close()
     if mode == "save":
         print(f"wrote {save}", file=sys.stderr)
-    return 0
+    return exit_code(reason)

@@ -352,15 +352,16 @@ def test_printed_paths_can_be_pasted_into_the_next_command(tmp_path, capsys):
     assert shlex.split(line) == ["wrote", str(out)]
 
 
-@pytest.mark.parametrize("node", ["record", "run"])
+@pytest.mark.parametrize("node", ["record", "run", "view"])
 def test_ctrl_c_exits_130_as_an_interrupted_command_does(node, tmp_path):
     import signal
     import time
 
     ep = _free_endpoint()
     argv = {"record": ["record", "--out", str(tmp_path / "r.mcap")],
-            "run": ["run", "--rpm", "3000", "--duration", "60"]}[node]
-    ready = {"record": "record: rig/**", "run": "rig 'virtual'"}[node]
+            "run": ["run", "--rpm", "3000", "--duration", "60"],
+            "view": ["view", "--save", str(tmp_path / "v.rrd")]}[node]
+    ready = {"record": "record: rig/**", "run": "rig 'virtual'", "view": "Ctrl-C ends"}[node]
     p = subprocess.Popen([sys.executable, "-m", "rig", *argv, "--set", f"bus.endpoint={ep}"], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
