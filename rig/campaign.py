@@ -83,7 +83,7 @@ import numpy as np
 
 from . import scoring
 from .atomic import write_atomic
-from .config import is_loopback, read_toml
+from .config import check_speeds, is_loopback, read_toml
 from .detectors import RunData, code_file, resolve, run_detector
 from .scenario import parse_scenario, source_for
 
@@ -225,7 +225,10 @@ def _pos(v, key: str, strict: bool = True) -> float:
     return float(v)
 
 
-def _scenario_file(name: str, base: Path) -> dict:
+def _scenario_file(name, base: Path) -> dict:
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"scenario must be the path of a scenario file (got {name!r}; a class's own "
+                         f"scenario tables are [class.profile], [class.noise], [class.config], [[class.fault]])")
     p = Path(name) if Path(name).is_absolute() else base / name
     return read_toml(p, "scenario", ValueError)
 
@@ -346,6 +349,9 @@ def tasks(spec: CampaignSpec, cfg: dict) -> list[Task]:
                 ss = np.random.SeedSequence([spec.seed, ci, j])
                 seed = int(ss.generate_state(1)[0] % (2 ** 31))
                 doc = _draw(cs, np.random.default_rng(ss.spawn(1)[0]), point, seed)
+                # a draw outside the model's speed range is refused before any run starts
+                check_speeds(cfg, parse_scenario(doc, name=cs.name).speed_profile(cfg).rpm,
+                             f"class {cs.name!r}: run {j}'s profile (a draw of [class.random])")
                 out.append(Task(run_id=f"{_safe(cs.name)}-{j:04d}", cls=cs.name, index=j, positive=cs.positive,
                                 doc=doc, cfg=cfg, window_s=spec.window_s, base=str(spec.base),
                                 detectors=[{"name": d.name, "use": d.use, "options": d.options,
@@ -547,8 +553,8 @@ def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, 
                  max_runs: int | None = None, tls: tuple[str, str, str] | None = None) -> dict:
     """Run what is not done yet, then score everything: returns the scores document."""
     log = log or (lambda m: print(m, file=sys.stderr))
+    all_tasks = tasks(spec, cfg)           # before DIR: a spec whose draws are refused writes nothing
     out = prepare_dir(spec, out, cfg)
-    all_tasks = tasks(spec, cfg)
     done = {}
     for t in all_tasks:
         p = out / "runs" / f"{t.run_id}.json"

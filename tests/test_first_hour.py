@@ -579,3 +579,21 @@ def test_the_outer_race_scenario_shows_bpfo_in_the_envelope_spectrum(tmp_path):
     env = json.loads(js.read_text())["envelope"]["channels"]
     assert env["support3_v"]["BPFO"]["snr_db"] > 30
     assert (js.parent / "o_envelope_support3_v.png").is_file()
+
+
+def test_a_campaign_whose_draws_leave_the_speed_range_is_refused_before_any_run(tmp_path, capsys):
+    spec = tmp_path / "c.toml"
+    spec.write_text('[campaign]\nname = "c"\n[[class]]\nname = "fast"\nruns = 3\n[class.profile]\n'
+                    'rpm = 5600.0\nduration_s = 2.0\n[class.random]\n'
+                    '"profile.rpm" = { uniform = [9000.0, 20000.0] }\n[[detector]]\nuse = "fm_sideband"\n')
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "out")]) == 2
+    assert "sim.max_rpm" in _one_line(capsys)
+    assert not (tmp_path / "out" / "runs").exists()
+
+
+def test_a_campaign_class_scenario_of_the_wrong_type_is_one_line(tmp_path, capsys):
+    spec = tmp_path / "c.toml"
+    spec.write_text('[campaign]\nname = "c"\n[[class]]\nname = "a"\nruns = 1\n[class.scenario]\nseed = 1\n'
+                    '[class.profile]\nrpm = 5600.0\nduration_s = 2.0\n[[detector]]\nuse = "fm_sideband"\n')
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "out")]) == 2
+    assert "scenario must be the path of a scenario file" in _one_line(capsys)
