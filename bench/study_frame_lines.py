@@ -11,10 +11,10 @@ Each point (``--set`` on the default rig, ``--axis`` values crossed) runs steady
 - row 1 at support3 and frame3 (the better of y and z, velocities): the strongest spectral
   line in 300–380 Hz that is not locked to speed is at 337.6 Hz ± 1.5 %, and f_M, f_M − f_r
   and f_M + f_r each stand ≥ 10 dB over the median of their ± 20 Hz (± 3 Hz left out) in the
-  average of 1 s Hann spectra. "Locked" is any bin within ``--exclude`` Hz of an order, a
-  subharmonic k·f_r/N (N ≤ 5) or a roller-pass combination m·f_r + n·Z·f_c (|n| ≤ 3). A 1 s
-  Hann window's main lobe is ± 2 Hz wide, so an exclusion of 1.5 Hz lets the flank of a
-  strong locked line pass for an unlocked one: 2.5 Hz is the default;
+  average of 1 s Hann spectra. "Locked" is any bin within ``--exclude`` Hz of an order or a
+  roller-pass combination m·f_r + n·Z·f_c (|n| ≤ 3). A 1 s Hann window's main lobe is ± 2 Hz
+  wide, so an exclusion of 1.5 Hz lets the flank of a strong locked line pass for an
+  unlocked one: 2.5 Hz is the default. The meter is sim.calibrate.frame_line_row;
 - the period of the response: Z·f_c / f_r is rational for the bearing's kinematics
   (63/11 for Table 2), so a response locked to the rotation repeats every P revolutions
   (P = 11) and holds only lines at multiples of f_r / P, every one of them a combination
@@ -34,85 +34,16 @@ from __future__ import annotations
 import argparse
 import itertools
 import sys
-from fractions import Fraction
 
 import numpy as np
 
 from _common import table
 from rig.config import ConfigError, load_config
+from sim.calibrate import (PERIODIC, TARGET_STATOR_MODE_HZ, fm_over_1x, period_revolutions, revisit_spread,
+                           frame_line_row)
 from sim.simulate import Profile, Simulator
 
-F_M = 337.6
-PERIODIC = 0.05   # p below this: a response that repeats every P revolutions
-
-
-def hann_average(x: np.ndarray, fs: float, seg_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies and the power-averaged amplitude spectrum of consecutive ``seg_s`` Hann
-    segments of ``x`` (peak units)."""
-    n = int(round(seg_s * fs))
-    k = len(x) // n
-    if k < 1:
-        raise ValueError(f"x: shorter than one segment of {seg_s} s")
-    X = x[: k * n].reshape(k, n)
-    X = X - X.mean(axis=1, keepdims=True)
-    w = np.hanning(n)
-    A = np.sqrt(np.mean(np.abs(np.fft.rfft(X * w, axis=1)) ** 2, axis=0)) * 2.0 / w.sum()
-    return np.fft.rfftfreq(n, 1.0 / fs), A
-
-
-def prominence(f: np.ndarray, A: np.ndarray, f0: float, tol: float) -> tuple[float, float]:
-    """(frequency, dB) of the largest bin within ``tol`` of ``f0`` over the median of its
-    ± 20 Hz, ± 3 Hz left out."""
-    j = np.flatnonzero(np.abs(f - f0) <= tol)
-    k = j[np.argmax(A[j])]
-    nb = (np.abs(f - f[k]) <= 20.0) & (np.abs(f - f[k]) > 3.0)
-    return float(f[k]), float(20.0 * np.log10(A[k] / np.median(A[nb])))
-
-
-def locked_lines(fr: float, zfc_over_fr: float, fmax: float = 1000.0) -> np.ndarray:
-    """Orders, subharmonics k·f_r/N (N ≤ 5) and roller-pass combinations m·f_r + n·Z·f_c
-    (|n| ≤ 3) below ``fmax`` (Hz)."""
-    sub = [m * fr / N for N in (2, 3, 4, 5) for m in range(1, int(fmax / fr * N) + 1)]
-    comb = [m * fr + n * zfc_over_fr * fr for m in range(-40, 41) for n in range(-3, 4)]
-    L = np.array(sub + comb)
-    return L[(L > 0) & (L < fmax)]
-
-
-def row1(x_y: np.ndarray, x_z: np.ndarray, fs: float, rpm: float, zfc_over_fr: float,
-         exclude_hz: float = 2.5) -> dict:
-    """Row 1 at one station: the better direction's strongest unlocked line in 300–380 Hz,
-    its prominence and that of its ± f_r partners (dB), and whether the row passes."""
-    fr = rpm / 60.0
-    L = locked_lines(fr, zfc_over_fr)
-    best = None
-    for ax, x in (("y", x_y), ("z", x_z)):
-        f, A = hann_average(x, fs)
-        free = (f >= 300) & (f <= 380) & (np.min(np.abs(f[:, None] - L[None, :]), axis=1) > exclude_hz)
-        j = np.flatnonzero(free)
-        fm = float(f[j[np.argmax(A[j])]])
-        p = (prominence(f, A, fm, 0.5)[1], prominence(f, A, fm - fr, 1.0)[1],
-             prominence(f, A, fm + fr, 1.0)[1])
-        r = {"axis": ax, "f_m": fm, "dB": p,
-             "ok": abs(fm / F_M - 1) <= 0.015 and min(p) >= 10.0}
-        if best is None or (r["ok"], min(p)) > (best["ok"], min(best["dB"])):
-            best = r
-    return best
-
-
-def fm_over_1x(x_y: np.ndarray, x_z: np.ndarray, fs: float, rpm: float) -> float:
-    """Largest bin within 5 Hz of 337.6 Hz over the 1X bin, the better direction."""
-    out = 0.0
-    for x in (x_y, x_z):
-        f, A = hann_average(x, fs)
-        a1 = A[np.argmin(np.abs(f - rpm / 60.0))]
-        out = max(out, float(A[np.abs(f - F_M) <= 5.0].max() / a1))
-    return out
-
-
-def period_revolutions(zfc_over_fr: float) -> int:
-    """Revolutions after which the roller set is back in the same place relative to the
-    shaft: the denominator of Z·f_c/f_r."""
-    return Fraction(zfc_over_fr).limit_denominator(200).denominator
+F_M = TARGET_STATOR_MODE_HZ
 
 
 def steady(sim: Simulator, rpm: float, duration: float, settle: float, exclude_hz: float) -> dict:
@@ -121,7 +52,8 @@ def steady(sim: Simulator, rpm: float, duration: float, settle: float, exclude_h
     c = sim.model.crb
     zr = c.rollers * c.cage_ratio
     res = sim.run(Profile.constant(rpm, duration), settle=settle)
-    out = {s: row1(res.v[s + "_y"], res.v[s + "_z"], fs, rpm, zr, exclude_hz) for s in ("support3", "frame3")}
+    out = {s: frame_line_row(res.v[s + "_y"], res.v[s + "_z"], fs, rpm, zr, exclude_hz)
+           for s in ("support3", "frame3")}
     out["ratio"] = {s: fm_over_1x(res.y[s + "_y"], res.y[s + "_z"], fs, rpm)
                     for s in ("disk1", "disk2", "support3")}
     fr = rpm / 60.0
@@ -131,9 +63,7 @@ def steady(sim: Simulator, rpm: float, duration: float, settle: float, exclude_h
     out["contacts_per_rev"] = len(on) / (duration * fr)
     out["R"] = float(abs(np.mean(np.exp(1j * phase)))) if len(on) else 0.0
     out["in_contact"] = float(con.mean())
-    rev = np.flatnonzero(np.diff(np.floor(res.shaft_angle / (2 * np.pi))) > 0)[:: period_revolutions(zr)]
-    y = res.y["disk2_y"]
-    out["p"] = float(np.std(y[rev]) / (np.std(y) * np.sqrt(2))) if len(rev) > 2 else float("nan")
+    out["p"] = revisit_spread(res.y["disk2_y"], res.shaft_angle, period_revolutions(zr))
     out["ok"] = out["support3"]["ok"] and out["frame3"]["ok"] and out["p"] >= PERIODIC
     return out
 

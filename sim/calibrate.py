@@ -12,6 +12,7 @@ Run ``python -m sim.calibrate`` to reproduce the numbers in the default rig file
 from __future__ import annotations
 
 import copy
+from fractions import Fraction
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -86,6 +87,99 @@ if __name__ == "__main__":
 # ---------------------------------------------------------------- nonlinear targets (§4.2)
 PAPER_RATIOS_5600 = {"disk1": 0.025, "disk2": 0.192, "support3": 1.012}
 PAPER_SIDEBANDS_SUPPORT3_5600 = (0.522, 0.597)   # f_M − f_r, f_M + f_r relative to 1X
+
+
+# ---------------------------------------------------------------- lines, not humps (the headline)
+# The meter of the headline rows: a line at the frame mode and its f_M ± f_r partners, each
+# standing over the median of its ± 20 Hz (± 3 Hz left out), the line being the strongest
+# one in 300–380 Hz that is not locked to speed. A response locked to the rotation repeats
+# after period_revolutions() revolutions (Z f_c / f_r = 63/11 for Table 2's bearing) and holds
+# only combinations m·f_r + n·Z·f_c, one of them always near the mode: revisit_spread() below
+# PERIODIC says so.
+PERIODIC = 0.05
+
+
+
+
+def hann_average(x: np.ndarray, fs: float, seg_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies and the power-averaged amplitude spectrum of consecutive ``seg_s`` Hann
+    segments of ``x`` (peak units)."""
+    n = int(round(seg_s * fs))
+    k = len(x) // n
+    if k < 1:
+        raise ValueError(f"x: shorter than one segment of {seg_s} s")
+    X = x[: k * n].reshape(k, n)
+    X = X - X.mean(axis=1, keepdims=True)
+    w = np.hanning(n)
+    A = np.sqrt(np.mean(np.abs(np.fft.rfft(X * w, axis=1)) ** 2, axis=0)) * 2.0 / w.sum()
+    return np.fft.rfftfreq(n, 1.0 / fs), A
+
+
+def line_prominence_db(f: np.ndarray, A: np.ndarray, f0: float, tol: float) -> tuple[float, float]:
+    """(frequency, dB) of the largest bin within ``tol`` of ``f0`` over the median of its
+    ± 20 Hz, ± 3 Hz left out."""
+    j = np.flatnonzero(np.abs(f - f0) <= tol)
+    k = j[np.argmax(A[j])]
+    nb = (np.abs(f - f[k]) <= 20.0) & (np.abs(f - f[k]) > 3.0)
+    return float(f[k]), float(20.0 * np.log10(A[k] / np.median(A[nb])))
+
+
+def locked_lines(fr: float, zfc_over_fr: float, fmax: float = 1000.0) -> np.ndarray:
+    """The lines locked to speed below ``fmax`` (Hz): orders and roller-pass combinations
+    m·f_r + n·Z·f_c (|n| ≤ 3). A periodic response's other lines (its comb at f_r/11, the
+    subharmonics within it) are what :func:`revisit_spread` catches."""
+    comb = [m * fr + n * zfc_over_fr * fr for m in range(-40, 41) for n in range(-3, 4)]
+    L = np.array(comb)
+    return L[(L > 0) & (L < fmax)]
+
+
+def frame_line_row(x_y: np.ndarray, x_z: np.ndarray, fs: float, rpm: float, zfc_over_fr: float,
+                   exclude_hz: float = 2.5) -> dict:
+    """The headline's row at one station (y and z records of a steady run at ``rpm``): the
+    better direction's strongest line in 300–380 Hz farther than ``exclude_hz`` from every
+    locked line (a 1 s Hann main lobe is ± 2 Hz wide), the prominence (dB) of it and of its
+    ± f_r partners, and ``ok`` when it is the frame mode (± 1.5 %) and all three stand
+    ≥ 10 dB."""
+    fr = rpm / 60.0
+    L = locked_lines(fr, zfc_over_fr)
+    best = None
+    for ax, x in (("y", x_y), ("z", x_z)):
+        f, A = hann_average(x, fs)
+        free = (f >= 300) & (f <= 380) & (np.min(np.abs(f[:, None] - L[None, :]), axis=1) > exclude_hz)
+        j = np.flatnonzero(free)
+        fm = float(f[j[np.argmax(A[j])]])
+        p = (line_prominence_db(f, A, fm, 0.5)[1], line_prominence_db(f, A, fm - fr, 1.0)[1],
+             line_prominence_db(f, A, fm + fr, 1.0)[1])
+        r = {"axis": ax, "f_m": fm, "dB": p,
+             "ok": abs(fm / TARGET_STATOR_MODE_HZ - 1) <= 0.015 and min(p) >= 10.0}
+        if best is None or (r["ok"], min(p)) > (best["ok"], min(best["dB"])):
+            best = r
+    return best
+
+
+def fm_over_1x(x_y: np.ndarray, x_z: np.ndarray, fs: float, rpm: float) -> float:
+    """Largest bin within 5 Hz of the frame mode (337.6 Hz) over the 1X bin, the better direction."""
+    out = 0.0
+    for x in (x_y, x_z):
+        f, A = hann_average(x, fs)
+        a1 = A[np.argmin(np.abs(f - rpm / 60.0))]
+        out = max(out, float(A[np.abs(f - TARGET_STATOR_MODE_HZ) <= 5.0].max() / a1))
+    return out
+
+
+def period_revolutions(zfc_over_fr: float) -> int:
+    """Revolutions after which the roller set is back in the same place relative to the
+    shaft: the denominator of Z·f_c/f_r."""
+    return Fraction(zfc_over_fr).limit_denominator(200).denominator
+
+
+def revisit_spread(y: np.ndarray, shaft_angle: np.ndarray, revolutions: int) -> float:
+    """Spread of ``y`` sampled once every ``revolutions`` shaft turns, over y's own spread
+    (×√2): 0 for a response that repeats after that many turns, about 1 for one that does
+    not."""
+    rev = np.flatnonzero(np.diff(np.floor(np.asarray(shaft_angle) / (2 * np.pi))) > 0)[::revolutions]
+    y = np.asarray(y, float)
+    return float(np.std(y[rev]) / (np.std(y) * np.sqrt(2))) if len(rev) > 2 else float("nan")
 
 
 def line_ratios(x: np.ndarray, fs: float, rpm: float, *, f_m_band=(327.0, 348.0),

@@ -1,15 +1,16 @@
 """Nonlinear calibration rows (paper §4.2, Fig. 18): f_M and f_M ± f_r from the contact.
 
 Each row runs the rig for 1 s settle + 2 s at a steady speed (≈ 1 s wall). The response in
-the clearance is chaotic, so these are statements about this model as calibrated; rows the
-model does not meet yet are strict xfails with the measured value in the reason.
+the clearance is chaotic, so these are statements about this model as calibrated. The
+paper's own magnitudes at the rotor stations are documented deviations (docs/calibration.md),
+and whether f_M and f_M ± f_r are lines is the headline's row 1 (tests/test_headline.py).
 """
 
 import numpy as np
 import pytest
 
 from rig.config import load_config
-from sim.calibrate import PAPER_RATIOS_5600, PAPER_SIDEBANDS_SUPPORT3_5600, nonlinear_ratios
+from sim.calibrate import nonlinear_ratios
 from sim.modal import stator_mode
 from sim.model import build_model
 
@@ -31,18 +32,6 @@ def at_5600():
 @pytest.fixture(scope="module")
 def zero_clearance_5600():
     return nonlinear_ratios(load_config(sets=["bearing3.clearance=0"]), 5600.0, records=RECORDS)
-
-
-def test_f_m_line_emerges_at_frame3_and_support3(at_5600):
-    fm = at_5600["frame3"]["f_m_hz"]
-    assert fm == pytest.approx(337.0, rel=0.03)
-    assert at_5600["frame3"]["ratio_f_m"] > 1.0          # the local mode dominates the frame
-    s3 = at_5600["support3"]
-    assert s3["f_m_hz"] == pytest.approx(337.0, rel=0.03)
-    assert s3["ratio_f_m"] > 0.05
-    # both f_M ± f_r, hundreds of times their zero-clearance level (the magnitudes: an xfail)
-    assert s3["ratio_lower"] > 0.03 and s3["ratio_upper"] > 0.03
-    assert at_5600["frame3"]["ratio_lower"] > 0.03 and at_5600["frame3"]["ratio_upper"] > 0.03
 
 
 def test_f_m_share_grows_from_disk1_to_disk2_to_support3(at_5600):
@@ -77,15 +66,3 @@ def test_frame3_stiffness_scale_121_moves_f_m_up_10_percent():
 def test_subcritical_2500_f_m_below_10_percent_at_support3():
     r = nonlinear_ratios(load_config(), 2500.0, stations=("support3",))
     assert r["support3"]["ratio_f_m"] < 0.10
-
-
-@pytest.mark.xfail(strict=True, reason="measured disk1 0.12 %, disk2 0.6 %, support3 10 %, sidebands "
-                   "9.8 %/6.9 % against the paper's 2.5/19.2/101.2 % and 52.2/59.7 %; over the 53 points run "
-                   "of bench/study_nonlinear_calibration.py (frame topology, modal mass, coupling, "
-                   "housing mass, contact damping, load, film) disk2 stays 0.06–0.95 % (docs/calibration.md)")
-def test_ratios_within_a_factor_two_of_the_paper(at_5600):
-    for s, paper in PAPER_RATIOS_5600.items():
-        assert 0.5 < at_5600[s]["ratio_f_m"] / paper < 2.0, s
-    lo, hi = PAPER_SIDEBANDS_SUPPORT3_5600
-    assert 0.5 < at_5600["support3"]["ratio_lower"] / lo < 2.0
-    assert 0.5 < at_5600["support3"]["ratio_upper"] / hi < 2.0

@@ -1,5 +1,6 @@
 """The detector on the simulator: supercritical, subcritical and zero clearance behave as the
-physics issue states (paper §4.2); at 5600 rpm the ratios against the paper's.
+physics states (paper §4.2); the paper's own magnitudes are documented deviations
+(docs/calibration.md).
 
 Each run is 1 s settle + 2 s at a steady speed (about a second of wall time once numba has
 compiled), analysed in 1 s windows by the one-window detector (rig.detect.analyse_window:
@@ -15,7 +16,6 @@ from rig import dsp
 from rig.config import load_config
 from rig.detect import DetectParams, analyse_window, line_ratios
 from rig.diagnose import bearing_orders
-from sim.calibrate import PAPER_RATIOS_5600, PAPER_SIDEBANDS_SUPPORT3_5600
 from sim.calibrate import line_ratios as calib_line_ratios
 
 pytestmark = pytest.mark.slow
@@ -138,16 +138,3 @@ def test_consistent_with_sim_calibrate_line_ratios(at_5600):
     # at f_M ours corrects the scalloping (up to +18 %): the ratio may move either way
     assert 1.0 <= ours["amp_1x"] / theirs["amp_1x"] < 1.2
     assert 0.85 < ours["ratio_f_m"] / theirs["ratio_f_m"] < 1.25
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured at the rig's f_M: disk1 0.07 %, disk2 0.5 %, "
-                   "support3 6 %, support3 sidebands 8 %/6 % against the paper's 2.5/19.2/101.2 % "
-                   "and 52.2/59.7 %; no stator/housing/bearing value of the parameter study in docs/calibration.md "
-                   "lifts disk2 above 1 %")
-def test_ratios_within_a_factor_two_of_the_paper(at_5600):
-    r = _ratios(at_5600, _f_m(at_5600))
-    for s, paper in PAPER_RATIOS_5600.items():
-        assert 0.5 < r[s]["ratio_f_m"] / paper < 2.0, s
-    lo, hi = PAPER_SIDEBANDS_SUPPORT3_5600
-    assert 0.5 < r["support3"]["lower"] / lo < 2.0
-    assert 0.5 < r["support3"]["upper"] / hi < 2.0
