@@ -55,10 +55,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
+
+from sim.bearing import defect_orders
 
 from . import detect, dsp
-from .detect import DetectParams, analyse_window
+from .detect import DetectParams
 
 STATOR_PICKUPS = ("frame3_v", "frame3_h", "support3_v", "support3_h")
 PROBES = ("disk1_v", "disk1_h", "disk2_v", "disk2_h")
@@ -198,18 +199,14 @@ def fm_margin(x, fs: float, f_r, angle_rad, params: DetectParams
               ) -> tuple[float, float, float | None, bool]:
     """(margin of the f_M line dB, margin of the better f_M ± f_r dB, f_M Hz, detected) of
     one window: see the module docstring."""
-    r = analyse_window(x, fs, f_r, angle_rad=angle_rad, params=params)
+    fr = detect.prepare(x, fs, f_r, angle_rad=angle_rad, params=params)
+    r = detect._analyse(fr, params)
     if r["f_m_hz"] is not None:
         sb = [s for s in r["sidebands"] if abs(s["k"]) == 1 and not s["on_locked_line"]]
         m_sb = max((s["snr_db"] for s in sb), default=-60.0) - r["threshold_sideband_db"]
         return r["snr_f_m_db"] - r["threshold_db"], m_sb, r["f_m_hz"], bool(r["detected"])
     # no line over T_line: the strongest unlocked bin of the band, with its sidebands
-    fr = detect._Frame(x, fs, f_r, angle_rad, params)
-    f = np.arange(len(fr.amp)) * fr.df
-    lo, hi = params.band_hz
-    sel = (f >= lo) & (f <= (0.45 * fs if hi is None else min(hi, 0.5 * fs))) & ~detect._in_zones(f, fr.zones)
-    sel[:3] = False
-    sel[-3:] = False
+    sel = detect._search_mask(fr, detect._band(fr, params))
     if not sel.any():
         return -math.inf, -math.inf, None, False
     enbw = dsp.enbw_bins(params.window, len(fr.xw))
@@ -251,21 +248,6 @@ def order_2x(data: RunData, *, channels=PROBES, window_s: float | None = None,
 
 # ---------------------------------------------------------------- envelope
 
-def envelope_spectrum(x, fs: float, band_hz) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies (Hz) and amplitude spectrum (Hann, peak) of the Hilbert envelope of x
-    band-passed to ``band_hz`` (4th-order Butterworth, zero phase): the bearing analyst's
-    envelope (demodulation) spectrum."""
-    x = np.asarray(x, float)
-    lo, hi = float(band_hz[0]), float(band_hz[1])
-    if not 0 < lo < hi < 0.5 * fs:
-        raise ValueError(f"band_hz must be 0 < lo < hi < fs/2 (got {band_hz})")
-    sos = signal.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
-    e = np.abs(signal.hilbert(signal.sosfiltfilt(sos, x - x.mean())))
-    e = e - e.mean()
-    w = np.hanning(len(e))
-    return np.fft.rfftfreq(len(e), 1.0 / fs), np.abs(np.fft.rfft(e * w)) * (2.0 / w.sum())
-
-
 def envelope(data: RunData, *, channels=("support3_v", "support3_h"), window_s: float | None = None,
              band_hz=(1000.0, 5000.0), order: float | None = None, harmonics: int = 3
              ) -> Iterator[Detection]:
@@ -277,13 +259,13 @@ def envelope(data: RunData, *, channels=("support3_v", "support3_h"), window_s: 
         b = cfg.get("bearing3")
         if not b:
             raise ValueError("detector envelope: give order (no bearing3 in the config)")
-        order = 0.5 * b["rollers"] * (1.0 - b["roller_diameter"] / b["pitch_diameter"])
+        order = defect_orders(int(b["rollers"]), b["roller_diameter"], b["pitch_diameter"])["BPFO"]
     f_r, _ = data.speed_and_angle()
     xs = {c: data.channel(c) for c in _present(data, channels)}
 
     def one(c: str, w: slice, t_end: float) -> Detection:
         f0 = float(order * np.mean(f_r[w]))
-        f, a = envelope_spectrum(xs[c][w], data.fs_hz, band_hz)
+        f, a = dsp.envelope_spectrum(xs[c][w], data.fs_hz, band_hz=band_hz)
         df = f[1]
         floor = np.median(a[(f > 0.5 * f0) & (f < 6 * f0)]) + 1e-300
         best, fb = -math.inf, None

@@ -13,6 +13,7 @@ labels. ``cfg`` must already hold the built-in faults (``sim.faults.apply_to_con
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import platform
@@ -134,10 +135,19 @@ class RigSource:
             "profile": {"t_s": list(map(float, self.profile.t)),
                         "rpm": list(map(float, self.profile.rpm))},
             "block_s": self.block_s,
+            "model": self.model_summary,
             **({"scenario": self.scenario} if self.scenario is not None else {}),
             "software": {"name": "virtual-rotor-rig", "version": software_version(),
                          "python": sys.version.split()[0], "platform": platform.platform()},
         }
+
+    @functools.cached_property
+    def model_summary(self) -> dict:
+        """What the rig's linear model says that a recording's reader may compare with:
+        the 3# Frame local mode at standstill (`rig modal`'s stator mode, Hz)."""
+        from sim.modal import stator_mode
+
+        return {"frame_mode_hz": stator_mode(self.sim.model, 0.0)}
 
     def mcap_metadata(self) -> dict[str, dict[str, str]]:
         name, data = wire.meta_record(self.meta())
@@ -153,8 +163,10 @@ class RigSource:
         return self.start_ns + int(round(t_s * 1e9))
 
     def prime(self) -> None:
-        """Run the settle and the first block's physics now (a live rig does this before
-        its clock starts); message times are made later, from ``start_ns`` as it is then."""
+        """Run the settle and the first block's physics now, and the model's modes for the
+        meta (a live rig does this before its clock starts); message times are made later,
+        from ``start_ns`` as it is then."""
+        self.model_summary  # noqa: B018 (computed now, not on the clock)
         if getattr(self, "_stream", None) is None:
             self._stream = self.sim.stream(self.profile, block=self.block_steps, settle=self.settle_s,
                                            faults=self.schedule)
