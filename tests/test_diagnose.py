@@ -141,7 +141,7 @@ def test_cli_json_table_and_plots(tmp_path, record, capsys):
     assert s["f_m_found"] and abs(s["f_m_hz"] - F_M) < 0.5 and s["rpm_range"][1] > s["rpm_range"][0]
     assert not doc["summary"]["harm"]["f_m_found"]
     assert doc["summary"]["fm"]["at_f_m"]["ratio_upper"] == pytest.approx(0.25, rel=0.1)
-    for png in ("run_waterfall_fm.png", "run_waterfall_harm.png", "run_bode.png"):
+    for png in ("diag_waterfall_fm.png", "diag_waterfall_harm.png", "diag_bode.png"):   # after the JSON
         assert (tmp_path / png).stat().st_size > 10_000
 
 
