@@ -166,14 +166,17 @@ def slow_first_call(monkeypatch):
 def test_the_first_call_says_it_compiles_and_its_speed_leaves_the_compile_out(out, slow_first_call, tmp_path,
                                                                              capsys):
     import re
+    import time
 
+    t0 = time.perf_counter()
     assert main(["simulate", "--rpm", "3000", "--duration", "0.2", "--out", str(tmp_path / out)]) == 0
+    wall = time.perf_counter() - t0
     cap = capsys.readouterr()
     assert "compiling the integrator (once; cached for later runs)" in cap.err, cap.err
     (line,) = [ln for ln in cap.out.splitlines() if ln.startswith("run: ")]
     m = re.fullmatch(r"run: 0\.2 s \+ 1 s settle simulated at 25600 Hz in ([0-9.]+) s \(([0-9.]+)x real time\).*",
                      line)
-    assert m and float(m.group(1)) < 1.0, line            # the 1.5 s of compiling are not in it
+    assert m and float(m.group(1)) < wall - 1.4, (line, wall)   # the 1.5 s of compiling are not in it
     bar = re.findall(r"100%\s+([0-9.]+)x real time", cap.err)
     assert bar and abs(float(bar[-1]) / float(m.group(2)) - 1) < 0.25, (bar, line)
 

@@ -529,11 +529,14 @@ def test_a_session_takes_no_message_heavier_than_its_bound():
         pub = b.declare_publisher("rig/v/sensor/x")
         bus.wait_for_subscribers(pub, 5.0)
         pub.put(bytes(bus.MAX_MESSAGE_BYTES + 1))
-        pub.put(b"small")
-        t_end = time.monotonic() + 5
+        # zenoh may close the link that carried the heavy message (the sessions reconnect
+        # within RECONNECT_RETRY); what must hold is that it never arrives and the bus
+        # carries messages again afterwards
+        t_end = time.monotonic() + 10
         while 5 not in got and time.monotonic() < t_end:
-            time.sleep(0.05)
-        assert got == [5], got[:3]
+            pub.put(b"small")
+            time.sleep(0.1)
+        assert got and set(got) == {5}, got[:3]
         sub.undeclare()
     finally:
         b.close()
