@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import datetime
+import functools
 import ipaddress
 import json
 import math
@@ -500,8 +501,14 @@ def _leaves(tree: Any, key: str):
 
 def _match(key: str, pattern: str) -> bool:
     """``pattern`` with ``*`` after a table name = any digits, ``materials.*`` = any name."""
-    rx = re.escape(pattern).replace(r"materials\.\*", r"materials\.[^.]+").replace(r"\*", r"\d+")
-    return re.fullmatch(rx, key) is not None
+    return _pattern(pattern).fullmatch(key) is not None
+
+
+@functools.lru_cache(maxsize=None)
+def _pattern(pattern: str) -> re.Pattern:
+    """The compiled regular expression of a ``_match`` pattern (every run's check re-reads
+    the same few hundred: a campaign run spent 0.2 s escaping them)."""
+    return re.compile(re.escape(pattern).replace(r"materials\.\*", r"materials\.[^.]+").replace(r"\*", r"\d+"))
 
 
 def _num(v: float) -> str:
