@@ -24,6 +24,8 @@ than ``omega_tol`` (rad/s) since the last factorisation.
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 from numba import njit
 
@@ -96,6 +98,40 @@ def _factor(h, M, K, D, P, Fg, By, Bz):
 
 
 @njit(cache=True, error_model="numpy")
+def _lerp_factor(lam, fa, fb):
+    """(1 − λ) fa + λ fb entry by entry, for two results of :func:`_factor`."""
+    return ((1.0 - lam) * fa[0] + lam * fb[0], (1.0 - lam) * fa[1] + lam * fb[1],
+            (1.0 - lam) * fa[2] + lam * fb[2], (1.0 - lam) * fa[3] + lam * fb[3],
+            (1.0 - lam) * fa[4] + lam * fb[4], (1.0 - lam) * fa[5] + lam * fb[5],
+            (1.0 - lam) * fa[6] + lam * fb[6])
+
+
+@njit(cache=True, error_model="numpy")
+def _node_factor(h, w, dw, j_lo, fac_lo, fac_hi, M, K, C, G, P, Fg, By, Bz, stats):
+    """The factorisation at speed w interpolated linearly between exact ones at the nodes
+    j·dw ≤ w < (j + 1)·dw (a pure function of w: the same whichever way w was reached).
+    (j_lo, fac_lo, fac_hi): the bracket at hand, reused when w is still in it or moved to a
+    neighbour. Returns the new bracket and the factorisation. The interpolation error is
+    O((a₁ dw ‖S G‖)²): 3e-10 relative at dw = 1 rad/s on the rig, against the 1e-5 of holding
+    the factorisation over ``omega_tol`` = 0.05 rad/s, which the reference does."""
+    j = np.floor(w / dw)
+    if j != j_lo:
+        if j == j_lo + 1.0:
+            fac_lo = fac_hi
+            fac_hi = _factor(h, M, K, C + ((j + 1.0) * dw) * G, P, Fg, By, Bz)
+            stats[2] += 1
+        elif j == j_lo - 1.0:
+            fac_hi = fac_lo
+            fac_lo = _factor(h, M, K, C + (j * dw) * G, P, Fg, By, Bz)
+            stats[2] += 1
+        else:
+            fac_lo = _factor(h, M, K, C + (j * dw) * G, P, Fg, By, Bz)
+            fac_hi = _factor(h, M, K, C + ((j + 1.0) * dw) * G, P, Fg, By, Bz)
+            stats[2] += 2
+    return j, fac_lo, fac_hi, _lerp_factor((w - j * dw) / dw, fac_lo, fac_hi)
+
+
+@njit(cache=True, error_model="numpy")
 def _solve4(A, b, out):
     """out = A⁻¹ b for a 4×4 A (Gaussian elimination, partial pivoting; A and b are
     overwritten): the bearing's Newton system, without LAPACK's call overhead."""
@@ -135,14 +171,17 @@ def _project(PT, q, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
-          nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb,
+def _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD, crbp, use_crb,
           Br, rub, defect, qn, vn, an, f, J, FR, PR, fg):
     """One Newmark step of length h to time t1, with the CRB law if ``use_crb`` (else the
     bearing is open) and the rub contact when ``rub[0]`` > 0 (:func:`_rub_load`).
     ``J`` (17 × 4): the CRB Jacobian in rows 0–3, the rest scratch. ``fg``: a guess of the
     bearing force (the previous step's) to start Newton from x_lin + W fg.
+    ``crbp``: the CRB's arguments (nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
+    damp) as one tuple, so that a call has fewer than 30 arguments (CPython passes more as
+    one tuple, which numba cannot inline: see ``_step_inline``).
     Returns (g, newton iterations, θ, rub contact 0/1); g = −1 when the law is off."""
+    nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp = crbp
     n = q.shape[0]
     a0 = 1.0 / (BETA * h * h)
     a2 = 1.0 / (BETA * h)
@@ -373,7 +412,29 @@ def _law_at(qv, vv, damp, t, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clear
                 nroll, xk, h2, kslice, defect, f, J)
 
 
+# The same functions inlined into the caller (numba's IR inlining): a call of _step passes
+# ~30 arrays, and that costs more than the step's own arithmetic outside contact (0.9 µs
+# against 0.6 µs). The arithmetic is that of the called functions, operation for operation.
+# The bearing law is inlined into them too (a call passes 7 arrays): the same code object with
+# ``_crb`` bound to an inlining copy of sim.bearing.crb_force_at.
+_crb_inline = njit(error_model="numpy", inline="always")(_crb.py_func)
+
+
+def _inlining(fn):
+    """An inlining copy of the njit function ``fn``: its code with the globals of this module
+    but ``_crb`` inlined."""
+    py = fn.py_func
+    glb = dict(py.__globals__, _crb=_crb_inline)
+    return njit(error_model="numpy", inline="always")(
+        types.FunctionType(py.__code__, glb, py.__name__ + "_inline", py.__defaults__, py.__closure__))
+
+
+_step_inline = _inlining(_step)
+_law_at_inline = _inlining(_law_at)
+
 FROZEN, EVENT, IMPLICIT, EVENT_EXACT = 0, 1, 2, 3   # contact-state handling within a step
+# The node spacing (rad/s) of the fast scheme's interpolated factorisations (``fact_dw``)
+FACTOR_NODE_RAD_S = 1.0
 # EVENT's split reads both parts off cubic Hermite interpolants of Newmark steps; a mode
 # with ω·h well above 1 is not resolved by the step, its interpolant overshoots, and
 # average-acceleration Newmark never damps what the read-back puts there: the unreduced
@@ -391,7 +452,7 @@ MIN_SPLIT = 1e-2
 @njit(cache=True, nogil=True, error_model="numpy")
 def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, Bz, U, ph, LD,
         nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, use_crb, method, omega_tol,
-        t0, progress, ev_t, resume, Br, rub, defect):
+        t0, progress, ev_t, resume, Br, rub, defect, lean=False, fact_dw=0.0):
     """Integrate nsteps of length h from t0. Outputs every ``decim`` steps: Y (station
     displacements), V (velocities), contact flag, journal force (Fy, Fz).
 
@@ -410,8 +471,13 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     :func:`_rub_load` (off when rub[0] = 0); defect — the outer-race dip of
     ``sim.bearing.crb_force`` (off when its depth is 0). With all of them off the arithmetic
     is that of the healthy rig, operation for operation.
+    ``lean``: the regular step inlined here (``_step_inline``) instead of called: the same
+    result bit for bit, faster; False runs the scheme as written, the reference. ``fact_dw``
+    > 0 (rad/s): each refactorisation interpolated between exact ones at multiples of it
+    (:func:`_node_factor`) instead of computed (a ramp refactorises every ~0.1 ms).
     stats = [events, newton iterations, factorisations, split steps, steps in rub contact]."""
     n = M.shape[0]
+    crbp = (nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp)
     nout = nsteps // decim
     no = O.shape[0]
     Y = np.zeros((nout, no))
@@ -465,6 +531,10 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         _eom_acc(t0, q, v, f, Minv, K, D, P, Fg, By, Bz, tk, wk, thk, U, ph, LD, Br, rub, F, R, a)
     fac = _factor(h, M, K, D, P, Fg, By, Bz)
     stats[2] += 1
+    fac_lo, fac_hi, j_lo = fac, fac, np.nan
+    if fact_dw > 0.0:
+        j_lo, fac_lo, fac_hi, fac = _node_factor(h, w_fact, fact_dw, j_lo, fac_lo, fac_hi, M, K, C, G, P, Fg,
+                                                 By, Bz, stats)
     k_out = 0
     n_ev = 0
     for step in range(nsteps):
@@ -474,17 +544,28 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         if abs(w1 - w_fact) > omega_tol:
             w_fact = w1
             D = C + w1 * G
-            fac = _factor(h, M, K, D, P, Fg, By, Bz)
-            stats[2] += 1
+            if fact_dw > 0.0:
+                j_lo, fac_lo, fac_hi, fac = _node_factor(h, w1, fact_dw, j_lo, fac_lo, fac_hi, M, K, C, G, P,
+                                                         Fg, By, Bz, stats)
+            else:
+                fac = _factor(h, M, K, D, P, Fg, By, Bz)
+                stats[2] += 1
         in0 = g_prev > 0.0
         law0 = use_crb and (in0 or method == IMPLICIT)
-        g, it, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
-                             nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp, law0,
-                             Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
+        if lean:
+            g, it, _, rb = _step_inline(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD, crbp, law0,
+                                        Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
+            if use_crb and not law0:
+                g = _law_at_inline(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                                   cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+        else:
+            g, it, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD, crbp, law0,
+                                 Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
+            if use_crb and not law0:
+                g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
+                            cage0, centr, defect, f, J, rel4, xd4)
         stats[1] += it
         if use_crb and not law0:
-            g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
-                        cage0, centr, defect, f, J, rel4, xd4)
             for i in range(4):
                 f[i] = 0.0
         if use_crb and (g > 0.0) != in0:
@@ -537,14 +618,12 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                         fac2 = _factor(h - tau, M, K, D, P, Fg, By, Bz)
                         stats[2] += 2
                         _, it2, _, rb = _step(tau, q, v, a, t + tau, fac1, PT, xoff, tk, wk, thk, U, ph, LD,
-                                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr,
-                                              damp, in0, Br, rub, defect, q1, v1, acc1, f, J, FR, PR, fprev)
+                                              crbp, in0, Br, rub, defect, q1, v1, acc1, f, J, FR, PR, fprev)
                         stats[1] += it2
                         law = not in0
                         for _ in range(2):
                             g, it2, _, rb = _step(h - tau, q1, v1, acc1, t1, fac2, PT, xoff, tk, wk, thk, U,
-                                                  ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
-                                                  centr, damp, law, Br, rub, defect, qn, vn, an, f, J, FR,
+                                                  ph, LD, crbp, law, Br, rub, defect, qn, vn, an, f, J, FR,
                                                   PR, fprev)
                             stats[1] += it2
                             if law:
@@ -571,8 +650,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                         law = not in0
                         for _ in range(2):
                             _, it2, _, rb = _step(h, q1, v1, acc1, t + tau + h, fac, PT, xoff, tk, wk, thk, U,
-                                                  ph, LD, nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
-                                                  centr, damp, law, Br, rub, defect, q2, v2, acc2, f, J, FR,
+                                                  ph, LD, crbp, law, Br, rub, defect, q2, v2, acc2, f, J, FR,
                                                   PR, fprev)
                             stats[1] += it2
                             _hermite(1.0 - tau / h, h, q1, v1, q2, v2, qn)
@@ -592,7 +670,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                     else:
                         # the state changed right at the step start: the whole step in the new state
                         g, it2, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
-                                              nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp,
+                                              crbp,
                                               not in0, Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
                         stats[1] += it2
                         if in0:
@@ -602,8 +680,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                                 f[i] = 0.0
                             if g > 0.0:
                                 g, it3, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD,
-                                                      nroll, xk, h2, kslice, clearance, cage_ratio, cage0,
-                                                      centr, damp, True, Br, rub, defect, qn, vn, an, f, J,
+                                                      crbp, True, Br, rub, defect, qn, vn, an, f, J,
                                                       FR, PR, fprev)
                                 stats[1] += it3
                 # else: the event sits at the step end; the next step starts in the new state

@@ -104,13 +104,22 @@ class KernelParams:
                                for k, v in self.__dict__.items()})
 
 
+# How the kernel steps (sim.integrate.run): "fast", the production path, or "reference",
+# the scheme as written step by step in _step, kept to check the fast path against
+SCHEMES = ("fast", "reference")
+
+
 class Simulator:
     """The reduced rig model ready to integrate. ``reduced``: a Craig–Bampton reduction of
     the same linear model to reuse (it depends on M, K and the CRB's DOFs only, not on the
-    bearing's clearance or load, the unbalance or the sensors)."""
+    bearing's clearance or load, the unbalance or the sensors). ``scheme``: one of
+    ``SCHEMES``."""
 
     def __init__(self, cfg: dict, *, model: Model | None = None, reduction: str | None = None,
-                 n_modes: int | None = None, reduced: Reduced | None = None):
+                 n_modes: int | None = None, reduced: Reduced | None = None, scheme: str = "fast"):
+        if scheme not in SCHEMES:
+            raise ValueError(f"scheme: expected one of {', '.join(SCHEMES)} (got {scheme!r})")
+        self.scheme = scheme
         self.cfg = cfg
         self.model = model or build_model(cfg)
         m = self.model
@@ -230,6 +239,9 @@ class Simulator:
             crb = (0, self.xk, self.h2, 0.0)
             crb2 = (0.0, 0.0, np.zeros(4), 0.0, False)
         red = self.red
+        fast = self.scheme == "fast"
+        # a speed that changes refactorises every omega_tol: the fast scheme interpolates
+        fact_dw = integrate.FACTOR_NODE_RAD_S if fast and np.ptp(wk) > 0 else 0.0
 
         def call(nsteps, t0, q, v, dec, prog, evt, omega_tol, resume=np.zeros(0),
                  kp: KernelParams | None = None):
@@ -237,7 +249,7 @@ class Simulator:
             return integrate.run(1.0 / fs, nsteps, dec, q, v, red.M, p.K, p.C, red.G, self.P,
                                  p.xoff, self.O, tk, wk, thk, self.Fg, p.By, p.Bz, p.U, p.ph, p.LD,
                                  *crb, p.clearance, *crb2, code, omega_tol, t0, prog, evt, resume,
-                                 p.Br, p.rub, p.defect)
+                                 p.Br, p.rub, p.defect, fast, fact_dw)
 
         return fs, tk, wk, thk, call
 
