@@ -415,20 +415,23 @@ def _law_at(qv, vv, damp, t, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clear
 # The same functions inlined into the caller (numba's IR inlining): a call of _step passes
 # ~30 arrays, and that costs more than the step's own arithmetic outside contact (0.9 µs
 # against 0.6 µs). The arithmetic is that of the called functions, operation for operation.
-# The bearing law is inlined into them too (a call passes 7 arrays): the same code object with
-# ``_crb`` bound to an inlining copy of sim.bearing.crb_force_at.
-_crb_inline = njit(error_model="numpy", inline="always")(_crb.py_func)
+# What they call per step is inlined into them too (the bearing law passes 7 arrays, the
+# load 11): the same code objects with those names bound to inlining copies.
+_INLINE: dict = {}
 
 
 def _inlining(fn):
     """An inlining copy of the njit function ``fn``: its code with the globals of this module
-    but ``_crb`` inlined."""
+    but the functions of ``_INLINE`` (filled below) in place of their originals."""
     py = fn.py_func
-    glb = dict(py.__globals__, _crb=_crb_inline)
     return njit(error_model="numpy", inline="always")(
-        types.FunctionType(py.__code__, glb, py.__name__ + "_inline", py.__defaults__, py.__closure__))
+        types.FunctionType(py.__code__, _INLINE, py.__name__ + "_inline", py.__defaults__, py.__closure__))
 
 
+_INLINE.update(globals())
+_INLINE["_crb"] = njit(error_model="numpy", inline="always")(_crb.py_func)
+for _f in (_speed, _add_load, _c_eff):
+    _INLINE[_f.__name__] = _inlining(_f)
 _step_inline = _inlining(_step)
 _law_at_inline = _inlining(_law_at)
 
