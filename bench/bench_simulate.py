@@ -1,11 +1,13 @@
-"""Speed of the offline simulation (issue: ≥ 10× real time for a 60 s ramp at 25.6 kHz).
+"""Speed of the offline simulation: the paper's ramp 1000 → 7000 rpm at 25.6 kHz, contact on.
 
-    .venv/bin/python bench/bench_simulate.py [--duration 60]
+    .venv/bin/python bench/bench_simulate.py [--duration 60] [--rounds 2] [--unreduced]
 
-Reports, in one run: JIT compile time (first call), the reduced model on the paper's ramp
-1000 → 7000 rpm (steps/s, contact events/s, real-time factor), the same integrator on the
-unreduced FE model (the naive baseline), and the arithmetic floor: a plain numpy Newmark loop
-on the reduced linear model with the bearing left open.
+Reports, in one run: the first call (numba's cache load, or its compile), then per round, in
+turn on the same ramp, the production scheme (``Simulator``'s default, "fast"), the scheme as
+written step by step ("reference", sim.integrate.run without the inlining), and the floor: a
+plain numpy Newmark loop on the reduced linear model with the bearing left open. Each figure
+is given against the others of its round (the machine's speed drifts from round to round).
+``--unreduced``: the same integrator on the unreduced FE model (2 s of the ramp).
 """
 
 from __future__ import annotations
@@ -42,34 +44,45 @@ def numpy_floor(sim: Simulator, nsteps: int, h: float) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--unreduced", action="store_true")
     args = ap.parse_args()
     cfg = load_config()
     fs = cfg["sim"]["fs"]
     t0 = time.perf_counter()
-    sim = Simulator(cfg)
+    sims = {"fast": Simulator(cfg)}
     t_build = time.perf_counter() - t0
+    sims["reference"] = Simulator(cfg, scheme="reference", reduced=sims["fast"].red)
     t0 = time.perf_counter()
-    sim.run(Profile.constant(1000, 0.01))
+    for s in sims.values():
+        s.run(Profile.constant(1000, 0.01))
     t_jit = time.perf_counter() - t0
+    print(f"model build {t_build:.2f} s; first calls of both schemes (numba cache load or compile) {t_jit:.2f} s")
     prof = Profile.ramp(1000, 7000, args.duration)
-    r = sim.run(prof, settle=0.0)
-    st = r.stats
-    steps_s = st["steps"] / st["wall_s"]
-    print(f"model build {t_build:.2f} s; first call (JIT compile or cache load) {t_jit:.2f} s")
-    print(f"reduced ({st['reduced_dofs']} DOF), ramp 1000→7000 rpm, {args.duration:g} s at {fs:g} Hz:")
-    print(f"  wall {st['wall_s']:.2f} s  →  {args.duration / st['wall_s']:.1f}× real time, "
-          f"{steps_s:,.0f} steps/s, {st['events'] / st['wall_s']:,.0f} contact events/s "
-          f"({st['events']} events, {st['split_steps']} split steps, {st['newton_iterations'] / st['steps']:.2f} Newton it/step)")
-    short = min(2.0, args.duration)
-    full = Simulator(cfg, reduction="none")
-    full.run(Profile.constant(1000, 0.01))
-    rf = full.run(Profile.ramp(1000, 7000, short))
-    full_steps = rf.stats["steps"] / rf.stats["wall_s"]
-    print(f"unreduced ({full.red.n} DOF), {short:g} s: {full_steps:,.0f} steps/s  "
-          f"(reduction speeds up {steps_s / full_steps:.1f}×)")
-    floor = numpy_floor(sim, 20000, 1 / fs)
-    print(f"numpy linear Newmark floor on the reduced model: {floor:,.0f} steps/s "
-          f"(ours with contact: {steps_s / floor:.1f}× that)")
+    print(f"reduced ({sims['fast'].red.n} DOF), ramp 1000→7000 rpm, {args.duration:g} s at {fs:g} Hz:")
+    for k in range(args.rounds):
+        res = {name: s.run(prof) for name, s in sims.items()}
+        floor = numpy_floor(sims["fast"], 20000, 1 / fs)
+        for name, r in res.items():
+            st = r.stats
+            steps_s = st["steps"] / st["wall_s"]
+            print(f"  round {k + 1} {name:9s} wall {st['wall_s']:.2f} s → {args.duration / st['wall_s']:.1f}× real time, "
+                  f"{steps_s:,.0f} steps/s ({1e6 / steps_s:.2f} µs a step), {st['events']} events, "
+                  f"{st['factorisations']} factorisations, {st['newton_iterations'] / st['steps']:.2f} Newton it/step; "
+                  f"{steps_s / floor:.1f}× the numpy floor")
+        f, r = res["fast"], res["reference"]
+        print(f"  round {k + 1}: fast / reference {r.stats['wall_s'] / f.stats['wall_s']:.2f}× faster; "
+              f"numpy floor {floor:,.0f} steps/s; outputs differ by at most "
+              f"{max(np.max(np.abs(f.y[c] - r.y[c])) for c in f.y) * 1e6:.3g} µm (a chaotic run: see docs/performance.md)")
+    if args.unreduced:
+        short = min(2.0, args.duration)
+        full = Simulator(cfg, reduction="none")
+        full.run(Profile.constant(1000, 0.01))
+        rf = full.run(Profile.ramp(1000, 7000, short))
+        rr = sims["fast"].run(Profile.ramp(1000, 7000, short))
+        full_steps = rf.stats["steps"] / rf.stats["wall_s"]
+        print(f"unreduced ({full.red.n} DOF), {short:g} s: {full_steps:,.0f} steps/s "
+              f"(the reduction speeds up {rr.stats['steps'] / rr.stats['wall_s'] / full_steps:.1f}×)")
 
 
 if __name__ == "__main__":

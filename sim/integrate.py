@@ -430,10 +430,11 @@ def _inlining(fn):
 
 _INLINE.update(globals())
 _INLINE["_crb"] = njit(error_model="numpy", inline="always")(_crb.py_func)
-for _f in (_speed, _add_load, _c_eff):
+for _f in (_speed, _add_load, _c_eff, _hermite):
     _INLINE[_f.__name__] = _inlining(_f)
 _step_inline = _inlining(_step)
 _law_at_inline = _inlining(_law_at)
+_g_hermite_inline = _inlining(_g_hermite)
 
 FROZEN, EVENT, IMPLICIT, EVENT_EXACT = 0, 1, 2, 3   # contact-state handling within a step
 # The node spacing (rad/s) of the fast scheme's interpolated factorisations (``fact_dw``)
@@ -594,8 +595,12 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                             sm = 0.5 * (lo + hi)
                     else:
                         sm = 0.5 * (lo + hi)
-                    gs = _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
-                                    clearance, centr, nroll, xk, h2, kslice, defect, f, J, xs4, zero4)
+                    if lean:
+                        gs = _g_hermite_inline(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
+                                               clearance, centr, nroll, xk, h2, kslice, defect, f, J, xs4, zero4)
+                    else:
+                        gs = _g_hermite(sm, h, t, x0, xd0, x1, xd1, xoff, tk, wk, thk, cage0, cage_ratio,
+                                        clearance, centr, nroll, xk, h2, kslice, defect, f, J, xs4, zero4)
                     if (gs > 0.0) == in0:
                         lo = sm
                         glo = gs
