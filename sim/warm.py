@@ -23,11 +23,6 @@ def dispatchers() -> dict[str, object]:
 
     from . import bearing, integrate
     mods = [integrate, bearing]
-    try:
-        from . import propagate
-        mods.append(propagate)
-    except ImportError:                      # pragma: no cover - the fast path is part of sim
-        pass
     out = {}
     for mod in mods:
         for name, obj in vars(mod).items():
@@ -39,7 +34,8 @@ def dispatchers() -> dict[str, object]:
 def warm(cfg: dict) -> float:
     """Build the rig of ``cfg`` and run every path the product uses, briefly: ``run`` with a
     settle, ``stream`` in blocks, healthy and with each kind of fault in the kernel's
-    arguments (rub, race defect, added loads), each integration method. Returns seconds."""
+    arguments (rub, race defect, added loads), each integration method, both schemes.
+    Returns seconds."""
     from .faults import FaultSchedule, Misalignment, OuterRace, Rub, Unbalance
     from .simulate import Profile, Simulator
 
@@ -54,6 +50,9 @@ def warm(cfg: dict) -> float:
     faults = [Rub(onset_s=0.0), OuterRace(onset_s=0.0), Unbalance(onset_s=0.0), Misalignment(onset_s=0.0)]
     for _ in sim.stream(short, block=32, settle=8 / fs, faults=FaultSchedule(sim, faults)):
         pass
+    sim.run(Profile.constant(1000.0, 64 / fs), settle=8 / fs)      # a constant speed: exact factorisations
+    # the reference scheme (the tests' and benchmarks' yardstick)
+    Simulator(cfg, scheme="reference", reduced=sim.red).run(short, settle=8 / fs)
     return time.perf_counter() - t0
 
 
