@@ -5,6 +5,7 @@ linearised (``bearing_stiffness`` of its support), as the paper's "linear model"
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -125,11 +126,23 @@ def stator_mode(model: Model, speed_rpm: float = 0.0, frame: str = "frame3") -> 
 
     At standstill the undamped problem is symmetric, K φ = ω² M φ: its real modes are those
     of :func:`modes` (whose displacement parts are complex multiples of them), solved with
-    ``eigh`` in a tenth of the time of the first-order ``eig`` (every run's metadata and every
-    campaign run's fault frequency ask for it)."""
+    ``eigh`` in a tenth of the time of the first-order ``eig``, and kept by model (every run's
+    metadata asks for it, a campaign's runs share a handful of models)."""
     if speed_rpm != 0.0:
         m = modes(model, speed_rpm, fmax_hz=2000.0, frame=frame)
         return float(m.frequencies_hz[int(np.argmax(m.frame_share))])
+    key = (hashlib.sha1(model.K_crb_linear.tobytes() + model.M.tobytes()).hexdigest(), frame)
+    if key not in _STANDSTILL:
+        if len(_STANDSTILL) > 64:
+            _STANDSTILL.clear()
+        _STANDSTILL[key] = _stator_mode_at_rest(model, frame)
+    return _STANDSTILL[key]
+
+
+_STANDSTILL: dict = {}        # (hash of K and M, frame) → the frame mode at rest (Hz)
+
+
+def _stator_mode_at_rest(model: Model, frame: str) -> float:
     lam, vec = sla.eigh(model.K_crb_linear, model.M)
     f = np.sqrt(np.maximum(lam, 0.0)) / (2 * np.pi)
     keep = (f > 1e-6 / (2 * np.pi)) & (f < 2000.0)
