@@ -46,8 +46,8 @@ def test_at_a_constant_speed_fast_and_reference_agree_bit_for_bit(sims, rpm, met
 
 
 def test_with_faults_in_blocks_fast_and_reference_agree_bit_for_bit(sims):
-    """The rub (the step the fast scheme leaves to the reference's function) and the race
-    defect (the bearing law's other branch), in the live rig's blocks."""
+    """The rub (the step's explicit contact) and the race defect (the bearing law's other
+    branch), in the live rig's blocks."""
     fast, ref = sims
     prof = Profile.constant(6600, 0.3)
     faults = [Rub(onset_s=0.05), OuterRace(onset_s=0.1)]
