@@ -478,7 +478,7 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     ``lean``: the regular step inlined here (``_step_inline``) instead of called: the same
     result bit for bit, faster; False runs the scheme as written, the reference. ``fact_dw``
     > 0 (rad/s): each refactorisation interpolated between exact ones at multiples of it
-    (:func:`_node_factor`) instead of computed (a ramp refactorises every ~0.1 ms).
+    (:func:`_node_factor`) instead of computed (a ramp refactorises every few ms).
     stats = [events, newton iterations, factorisations, split steps, steps in rub contact]."""
     n = M.shape[0]
     crbp = (nroll, xk, h2, kslice, clearance, cage_ratio, cage0, centr, damp)
