@@ -59,7 +59,7 @@ def load() -> str:
 def synthesize(path: Path, seconds: float) -> None:
     """The rig's topics and sizes, offline layout (log_time = publish_time)."""
     from replay.writer import LogWriter
-    from rig import wire
+    from rig.bus import wire
     from rig import wire_pb2 as pb
 
     fs, block = 25600.0, 1024

@@ -131,7 +131,8 @@ def sub_main(a) -> None:
     """Subscribe, tell the parent we are ready, collect until ``expect`` messages or idle."""
     import zenoh
 
-    from rig import bus, wire
+    from rig import bus
+    from rig.bus import wire
 
     lat: list[int] = []          # ns, sensor blocks
     last: dict[str, int] = {}
@@ -208,7 +209,7 @@ def sub_main(a) -> None:
 # ---------------------------------------------------------------------------- latency
 
 def _topics(rid: str) -> list[tuple[str, str]]:
-    from rig import wire
+    from rig.bus import wire
 
     return ([(wire.topic(rid, "sensor", ch), "rig.v1.SampleBlock") for ch in wire.CHANNELS]
             + [(wire.topic(rid, "speed"), "rig.v1.Speed"), (wire.topic(rid, "keyphasor"), "rig.v1.Keyphasor"),
@@ -350,7 +351,7 @@ def latency(a) -> None:
 def _pool_102k(seconds: float = 1.0, rpm: float = 3000.0):
     """A second of real 102.4 kHz rig output: per block the DAQ's counts and the 11
     messages as RigSource made them (the small ones decoded, to re-stamp)."""
-    from rig import wire
+    from rig.bus import wire
     from sim.simulate import Profile
 
     src = rig_source(RATE_102K, Profile.constant(rpm, seconds))
@@ -373,7 +374,7 @@ def _pool_102k(seconds: float = 1.0, rpm: float = 3000.0):
 
 def _encode(src, pool, k: int, block_ns: int) -> list[bytes]:
     """Block k's 11 messages, encoded by the product's functions with sequence k."""
-    from rig import wire
+    from rig.bus import wire
 
     mb, small, _ = pool[k % len(pool)]
     t0_ns = k * block_ns
@@ -454,7 +455,8 @@ def _throughput_recorder(ep: str, src, pool, n_blocks: int, out: Path) -> dict:
     plain mcap reader (count by sequence, last log time)."""
     from mcap.reader import make_reader
 
-    from rig import bus, wire
+    from rig import bus
+    from rig.bus import wire
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     rec = subprocess.Popen([sys.executable, "-m", "rig", "record", "--out", str(out), "--keys", "rig/bench/**",
@@ -673,7 +675,7 @@ def _write_ours(path: Path, pool, n: int, block_ns: int) -> np.ndarray:
 def _write_plain(path: Path, pool, n: int, block_ns: int) -> np.ndarray:
     from mcap.writer import CompressionType, Writer
 
-    from rig import wire
+    from rig.bus import wire
 
     t0 = _clock()
     with open(path, "wb") as f:
@@ -700,7 +702,7 @@ def _write_recorder_loop(path: Path, pool, n: int, block_ns: int) -> np.ndarray:
     stamp, sequence tracking, write."""
     from replay.recorder import SequenceTracker
     from replay.writer import LogWriter
-    from rig import wire
+    from rig.bus import wire
 
     tracker = SequenceTracker()
     t0 = _clock()

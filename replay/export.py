@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .reader import Log, grid_problem, load_log
+from replay.reader import Log, grid_problem, load_log
 
 FORMATS = ("npz", "csv")
 

@@ -31,8 +31,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.records import (Channel, ChunkIndex, DataEnd, Header, McapRecord, Metadata, MetadataIndex, Schema,
                           Statistics, SummaryOffset)
 
-from .mcapfile import MAGIC, OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_FOOTER, OP_MESSAGE, OP_MESSAGE_INDEX
-from .mcapfile import OP_METADATA_INDEX, OP_SCHEMA, OP_STATISTICS
+from replay.mcapfile import MAGIC, OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_FOOTER, OP_MESSAGE, OP_MESSAGE_INDEX
+from replay.mcapfile import OP_METADATA_INDEX, OP_SCHEMA, OP_STATISTICS
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")        # opcode, length | channel, sequence, log_time, publish_time
 _MSG_FIXED = _MSG_HEAD.size - 9             # message body bytes before the data

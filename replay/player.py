@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from .mcapfile import LogMessage
+from replay.mcapfile import LogMessage
 
 RATE_MIN, RATE_MAX = 0.1, 100.0
 

@@ -11,7 +11,7 @@ channels line up sample for sample and a lost block is a run of NaN where it was
 shift of what follows.
 
 A log is untrusted input: a message that does not decode, or a sample block whose rate is
-not a DAQ's (``rig.wire.block_problem``), makes the file corrupt (one line naming the
+not a DAQ's (``rig.bus.wire.block_problem``), makes the file corrupt (one line naming the
 file and the chunk); the arrays are sized from the samples actually read, and a block
 whose time would stretch a channel's grid far beyond them (``grid_problem``) is refused
 rather than given the memory for the gap.
@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
-from .mcapfile import FileReport, LogMessage, McapFile
+from replay.mcapfile import FileReport, LogMessage, McapFile
 
 
 class LogFiles:

@@ -45,10 +45,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rig import bus, wire
+from rig import bus
+from rig.bus import wire
 
-from .snapshot import SnapshotRecorder, alarm_reason
-from .writer import LogWriter
+from replay.snapshot import SnapshotRecorder, alarm_reason
+from replay.writer import LogWriter
 
 RECEIVED_KEY = "rig/{rid}/recorder/received"
 MAX_RIGS = 64            # rigs whose meta is asked for

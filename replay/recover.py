@@ -15,8 +15,8 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from .mcapfile import FileReport, McapFile
-from .writer import PROFILE
+from replay.mcapfile import FileReport, McapFile
+from replay.writer import PROFILE
 
 
 def recover(src: str | Path, dst: str | Path, *, chunk_bytes: int = 1 << 20) -> FileReport:

@@ -34,13 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig import bus, wire
+from rig import bus
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
-from .mcapfile import LogMessage
-from .player import PlayOptions, Player, control
-from .reader import LogFiles
-from .recorder import RECEIVED_KEY
+from replay.mcapfile import LogMessage
+from replay.player import PlayOptions, Player, control
+from replay.reader import LogFiles
+from replay.recorder import RECEIVED_KEY
 
 
 SPIN_S = 0.001      # a message due within this is waited for by polling the clock

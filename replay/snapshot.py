@@ -23,10 +23,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
-from .writer import LogWriter
+from replay.writer import LogWriter
 
 SNAPSHOT_META = "rig/snapshot"
 MAX_BYTES = 512 << 20        # messages held for the window before a trigger (~12 min of the rig)

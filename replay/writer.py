@@ -14,9 +14,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from rig import wire
+from rig.bus import wire
 
-from .mcapwriter import McapWriter
+from replay.mcapwriter import McapWriter
 
 PROFILE = "rig.v1"
 _U64_MAX = (1 << 64) - 1   # MCAP header profile: "protobuf messages of rig/wire.proto"

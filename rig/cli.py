@@ -284,7 +284,7 @@ def _run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--speed-factor must be in 0.01..100 (got {args.speed_factor})")
     cfg["run"]["realtime"] = cfg["run"]["realtime"] or args.realtime
     if cfg["run"]["realtime"]:        # refused before anything starts, not after the recorder has
-        from .live import realtime_scheduling
+        from rig.live import realtime_scheduling
 
         if why := realtime_scheduling(probe=True):
             raise UsageError(f"{'--realtime' if args.realtime else 'run.realtime'}: {why}")
@@ -391,7 +391,7 @@ def _recover(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 
 def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
-    from rig.wire import CHANNELS
+    from rig.bus.wire import CHANNELS
 
     paths = [Path(f) for f in args.from_log] if args.from_log else None
     for f in paths or []:

@@ -135,7 +135,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
         # one analysis, the same defaults
         from sim.modal import stator_mode
 
-        from .diagnose import diagnose_arrays, format_ratios
+        from rig.diagnose import diagnose_arrays, format_ratios
 
         f_frame = stator_mode(sim.model)
         names = [f"{s}_y" for s in ("disk1", "disk2", "support3", "frame3") if f"{s}_y" in res.y]

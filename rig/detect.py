@@ -47,7 +47,7 @@ import numpy as np
 from scipy import fft as sfft
 from scipy.special import gammainccinv, gammaln
 
-from . import dsp
+from rig import dsp
 
 TWO_PI = 2.0 * np.pi
 SWEPT_BINS = 8.0        # a window whose 2X sweeps more bins than this gets its floor between the orders

@@ -58,8 +58,8 @@ import numpy as np
 
 from sim.bearing import defect_orders
 
-from . import detect, dsp
-from .detect import DetectParams
+from rig import detect, dsp
+from rig.detect import DetectParams
 
 STATOR_PICKUPS = ("frame3_v", "frame3_h", "support3_v", "support3_h")
 PROBES = ("disk1_v", "disk1_h", "disk2_v", "disk2_h")
@@ -178,7 +178,7 @@ def fm_sideband(data: RunData, *, channels=STATOR_PICKUPS, window_s: float | Non
     score = the margin of the f_M line)."""
     if require not in ("sideband", "line"):
         raise ValueError(f"detector fm_sideband: require must be 'sideband' or 'line' (got {require!r})")
-    from .diagnose import bearing_orders
+    from rig.diagnose import bearing_orders
 
     cfg = data.meta.get("config") or {}
     lo = tuple(bearing_orders(cfg)) if locked_orders is None else tuple(locked_orders)

@@ -18,11 +18,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import detect, wire
-from . import wire_pb2 as pb
-from .detect import DetectParams
-from .dsp import shaft_angle
-from .lines import RunLines, SteadyAverage
+from rig import detect
+from rig.bus import wire
+from rig import wire_pb2 as pb
+from rig.detect import DetectParams
+from rig.dsp import shaft_angle
+from rig.lines import RunLines, SteadyAverage
 
 
 @dataclass

@@ -23,9 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import detect, dsp
-from .detect import DetectParams, line_ratios
-from .lines import RunLines, SteadyAverage
+from rig import detect, dsp
+from rig.detect import DetectParams, line_ratios
+from rig.lines import RunLines, SteadyAverage
 
 RESERVED = {"fs", "t", "time", "rpm", "keyphasor", "units", "start_ns"}
 
@@ -606,7 +606,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
         json_path.write_text(json.dumps(_clean(doc), indent=1))
         print(f"wrote {json_path}")
     if plot_dir is not None:
-        from .plots import diagnose_plots
+        from rig.plots import diagnose_plots
 
         chans, fs, rpm, kp, _ = data
         f_r, _ = speed_and_angle(len(next(iter(chans.values()))), fs, rpm, kp)

@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import detect, dsp
-from .detect import DetectParams
+from rig import detect, dsp
+from rig.detect import DetectParams
 
 STATOR_SLOPE = 0.05     # Hz of line per Hz of shaft speed: a stator line moves less
 TOL_BINS = 1.5          # frequencies this close (bins) are the same line

@@ -39,10 +39,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import bus, wire
+from rig import bus
+from rig.bus import wire
 
 if TYPE_CHECKING:
-    from .source import Block, RigSource
+    from rig.source import Block, RigSource
 
 # Blocks computed and not yet published: the one due next and 4 ready behind it, 160 ms of
 # slack. A block takes ~6 ms to compute (p99 20 ms, max 37 ms at 4000–4600 rpm, alone on a

@@ -15,9 +15,10 @@ import numpy as np
 
 from sim.simulate import Profile
 
-from . import bus, wire
-from .commands import quoted
-from .source import RigSource, compile_kernels
+from rig import bus
+from rig.bus import wire
+from rig.commands import quoted
+from rig.source import RigSource, compile_kernels
 
 
 def default_profile(cfg: dict) -> Profile:
@@ -100,7 +101,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
                 cmd += ["--zenoh-config", zenoh_config]
             recorder = subprocess.Popen(cmd)
         if cfg["run"]["realtime"]:   # after the monitors are spawned (they stay normal); every thread, zenoh's too
-            from .live import RT_PRIORITY, realtime_scheduling
+            from rig.live import RT_PRIORITY, realtime_scheduling
 
             if why := realtime_scheduling():
                 raise ValueError(f"run.realtime: {why}")
@@ -121,7 +122,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
                f"({', '.join(f'{o:.1f}' for o in summary.outages)} s), up to {summary.at_risk_blocks} before"
                if summary.outages else "")
         if summary.dropped_blocks:
-            from .live import HOLD_S
+            from rig.live import HOLD_S
 
             cut += f"; {summary.dropped_blocks} blocks dropped (the link took nothing for {HOLD_S:g} s)"
         print(f"rig: {summary.blocks} blocks, {summary.sim_s:.1f} s simulated in {summary.wall_s:.1f} s wall;"
@@ -147,7 +148,7 @@ def exit_code(reason: str) -> int:
 
 
 def _run_live(source, session, speed_factor, stop, wait, lease_s):
-    from .live import run_live
+    from rig.live import run_live
 
     tty = sys.stderr.isatty()
     return run_live(source, session, speed_factor=speed_factor, stop=stop, lease_s=lease_s,
@@ -229,7 +230,7 @@ def _trigger_key(triggers, enabled: bool):
     if not enabled:
         yield False
         return
-    from .keyboard import key_presses
+    from rig.keyboard import key_presses
 
     def on_key(ch: str) -> None:
         if ch == "t":
@@ -284,7 +285,7 @@ def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s
     """``rig diagnose --live``: reports on ``rig/<id>/diag/<channel>`` for every window, an
     alert line when a channel's latched alarm (:class:`rig.diag_live.Alarm`) is raised or
     cleared; until SIGINT/SIGTERM or the rig finishes."""
-    from .diag_live import Alarm, LiveAnalyzer
+    from rig.diag_live import Alarm, LiveAnalyzer
 
     rid = cfg["rig"]["id"]
     analyzer = LiveAnalyzer(window_s=window_s, hop_s=hop_s, params=params, rig_id=rid,
@@ -422,7 +423,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
 
 @contextlib.contextmanager
 def _keys(commands):
-    from .keyboard import key_presses
+    from rig.keyboard import key_presses
 
     with key_presses(lambda ch: ch in REPLAY_KEYS and commands.put(REPLAY_KEYS[ch])) as interactive:
         yield interactive

@@ -52,7 +52,7 @@ from sensors.faults import SENSOR_FAULTS, SensorFault, sensor_fault_from_dict
 from sim.faults import FAULTS, Fault, apply_to_config, fault_from_dict
 from sim.simulate import Profile
 
-from .config import apply_sets, check_sample_rate, check_speeds, read_toml
+from rig.config import apply_sets, check_sample_rate, check_speeds, read_toml
 
 NOISE_KEYS = (("sensors", "probe", "noise_density"), ("sensors", "pickup", "noise_density"),
               ("daq", "probe_noise_floor"), ("daq", "pickup_noise_floor"), ("sensors", "speed", "noise_rpm"))
@@ -285,7 +285,7 @@ def _toml_value(v) -> str:
 def source_for(cfg: dict, scenario: Scenario, *, rig_id: str, start_ns: int = 0, simulator=None,
                profile: Profile | None = None):
     """The RigSource of ``scenario`` on the rig ``cfg`` (as loaded, before the scenario)."""
-    from .source import RigSource
+    from rig.source import RigSource
 
     rig = scenario.rig_config(cfg)
     return RigSource(rig, profile or scenario.speed_profile(rig), rig_id=rig_id, start_ns=start_ns,
@@ -313,8 +313,8 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
                      fs=None, rig_id: str = "virtual") -> int:
     """``rig simulate --scenario F``: the scenario's run to MCAP (sensors, DAQ, truth with
     fault labels) or NPZ (the physics with the faults; the scenario as JSON in ``scenario``)."""
-    from .commands import _progress, quoted, run_line, say
-    from .source import compile_kernels
+    from rig.commands import _progress, quoted, run_line, say
+    from rig.source import compile_kernels
 
     sc = load_scenario(scenario_path)
     rig = sc.rig_config(cfg)
@@ -324,7 +324,7 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
     rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
     settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
     if Path(out).suffix.lower() == ".mcap":
-        from .nodes import simulate_to_mcap
+        from rig.nodes import simulate_to_mcap
 
         show = _progress("simulate")
         r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
@@ -373,7 +373,7 @@ def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp
 def run_command(cfg: dict, scenario_path: str, *, rpm=None, ramp=None, duration=None, rig_id: str,
                 speed_factor: float, record, zenoh_config, view: bool = False) -> int:
     """``rig run --scenario F``: the live rig running the scenario."""
-    from . import nodes
+    from rig import nodes
 
     sc = load_scenario(scenario_path)
     rig = sc.rig_config(cfg)

@@ -31,9 +31,9 @@ from sensors.faults import SensorFault, SensorFaultRuntime
 from sim.faults import Fault, FaultSchedule
 from sim.simulate import Profile, Simulator
 
-from . import wire
-from . import wire_pb2 as pb
-from .config import ConfigError, check_sample_rate
+from rig.bus import wire
+from rig import wire_pb2 as pb
+from rig.config import ConfigError, check_sample_rate
 
 
 @dataclass

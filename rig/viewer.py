@@ -57,10 +57,10 @@ os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from . import viewer_data as vd  # noqa: E402
-from . import wire  # noqa: E402
-from . import wire_pb2 as pb  # noqa: E402
-from .viewer_axes import Axes2D, nice_limit  # noqa: E402
+from rig import viewer_data as vd  # noqa: E402
+from rig.bus import wire  # noqa: E402
+from rig import wire_pb2 as pb  # noqa: E402
+from rig.viewer_axes import Axes2D, nice_limit  # noqa: E402
 
 APP_ID = "virtual-rotor-rig"
 TIMELINE = "time"                       # the data clock (epoch ns of the samples)
@@ -1346,7 +1346,7 @@ def view_live(session, cfg: dict, sink: Sink, *, opt: ViewOptions, rig_id: str, 
               status_every_s: float = 10.0) -> dict:
     """The live viewer: subscribe to ``rig/<id>/**`` and log until ``stop``, the duration or
     (optionally) the rig's ``finished``. A full inbox drops (and counts) rather than slow the rig."""
-    from . import bus
+    from rig import bus
 
     inbox = bus.Inbox(session, f"rig/{rig_id}/**", maxsize=8192, drop_when_full=True)
     tok = bus.token(session, f"rig/{rig_id}/node/viewer")     # subscribed: a rig run --view waits for it
@@ -1411,7 +1411,7 @@ def optimize_rrd(path: Path) -> bool:
     """Compact the chunks of an .rrd in place (``rerun rrd optimize``): smaller, loaded fully
     before a viewer's first frames, and with the footer (chunk manifest) the streaming sink
     leaves out. The file is left as it was if that fails."""
-    from .atomic import temporary_beside
+    from rig.atomic import temporary_beside
 
     tmp = temporary_beside(path, ".optimizing")     # ours, made exclusively: rerun writes over it
     try:
@@ -1462,7 +1462,7 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
              bind: str, port: int, web_port: int, memory_limit: str, opt: ViewOptions,
              duration_s: float | None, exit_when_finished: bool, zenoh_config: str | None) -> int:
     """``rig view``: pick where it shows, then build the recording from a log or the bus."""
-    from .nodes import exit_code, stop_on_signals
+    from rig.nodes import exit_code, stop_on_signals
 
     mode = mode or default_mode(bool(from_paths))
     if mode == "save" and save is None:
@@ -1481,7 +1481,7 @@ def run_view(cfg: dict, *, from_paths: list[Path] | None, mode: str | None, save
                   f"{s['missing']} blocks missing, {s['undecodable']} undecodable, {s['refused']} refused, "
                   f"{s['diag']} diag reports ({s['diag_bad']} skipped)", file=sys.stderr)
         else:
-            from . import bus
+            from rig import bus
 
             session = bus.node_session(cfg, zenoh_config)
             try:

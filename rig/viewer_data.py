@@ -299,7 +299,7 @@ def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
 
     from sim.model import build_model
 
-    from .atomic import write_atomic
+    from rig.atomic import write_atomic
 
     with contextlib.suppress(OSError, AttributeError):
         os.nice(10)
@@ -399,7 +399,7 @@ def parse_diag(key: str, schema: str | None, payload: bytes, classes: dict | Non
     a time must fit int64 ns, a speed or frequency that no rotor has is read as unknown,
     at most ``MAX_ITEMS`` lines and alerts and ``MAX_TEXT`` characters of text are kept.
     """
-    from .wire import json_value
+    from rig.bus.wire import json_value
 
     where = f"diag report on '{key[:MAX_TEXT]}'"
     if schema is None:

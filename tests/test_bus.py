@@ -13,7 +13,8 @@ import pytest
 import zenoh
 
 from loopback import free_endpoint, listening_session, until
-from rig import bus, wire
+from rig import bus
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -163,7 +164,7 @@ def test_sessions_keep_large_samples_off_zenohs_shared_memory():
     bench/bench_zenoh_shm.py shows it with plain zenoh). Our sessions turn it off."""
     import json
 
-    assert json.loads(bus._base_config().get_json("transport/shared_memory/enabled")) is False
+    assert json.loads(bus.session._base_config().get_json("transport/shared_memory/enabled")) is False
 
 
 def test_a_dropping_inbox_never_holds_the_publisher_back_and_counts_what_it_drops(two_sessions):
@@ -265,7 +266,7 @@ def test_reconnect_retry_is_ours_unless_the_file_sets_one(tmp_path):
     own = tmp_path / "own.json5"
     own.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"], retry: { period_max_ms: 9000 } } }')
     assert json.loads(bus.load_zenoh_config(own).get_json("connect/retry"))["period_max_ms"] == 9000
-    assert json.loads(bus._base_config().get_json("connect/retry")) == bus.RECONNECT_RETRY
+    assert json.loads(bus.session._base_config().get_json("connect/retry")) == bus.RECONNECT_RETRY
 
 
 def test_a_router_that_is_not_there_is_one_line_and_exit_2(tmp_path):

@@ -5,7 +5,7 @@ f_M, bad payloads skipped."""
 import numpy as np
 import pytest
 
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 from rig.detect import DetectParams
 from rig.diag_live import LiveAnalyzer

@@ -224,7 +224,7 @@ def _write_mcap(path, record, *, model=None, block=1024):
     import json as _json
 
     from replay.writer import LogWriter
-    from rig import wire
+    from rig.bus import wire
     from rig import wire_pb2 as pb
 
     t, r, th, ch = record

@@ -19,7 +19,7 @@ from replay.export import export
 from replay.reader import load_log
 from replay.recover import recover
 from replay.writer import LogWriter
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 from rig.cli import main
 

@@ -108,7 +108,7 @@ def test_an_unreadable_input_file_reads_the_same_in_every_command(argv, tmp_path
 def _log(path: Path, n_blocks: int = 400) -> Path:
     """A recording of one channel, disk1_v, 40 ms blocks at 25.6 kHz, and its speed."""
     from replay.writer import LogWriter
-    from rig import wire
+    from rig.bus import wire
 
     cal = wire.pb.Calibration(unit="m", quantity="displacement", sensitivity_v_per_unit=1.0, volts_per_count=1e-6)
     with LogWriter(path) as w:
@@ -225,7 +225,7 @@ def test_of_two_publishers_started_together_exactly_one_keeps_the_id():
 
 
 def test_a_source_mark_reads_back():
-    from rig import wire
+    from rig.bus import wire
 
     assert wire.source_of(wire.source_mark("ab12")) == b"ab12"
     assert wire.source_of(wire.replay_mark(b"r1", 3, 4)) == b"replay/r1"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 from rig.config import ConfigError, load_config
 from rig.diag_live import LiveAnalyzer

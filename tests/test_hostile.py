@@ -31,7 +31,7 @@ from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
 from loopback import free_port, listening_session, until, wait_node
 from replay.mcapfile import MAGIC, MAX_CHUNK_BYTES
 from replay.mcapwriter import _record
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -520,7 +520,7 @@ def test_a_session_takes_no_message_heavier_than_its_bound():
 
     from rig import bus
 
-    assert bus._base_config().get_json("transport/link/rx/max_message_size") == str(bus.MAX_MESSAGE_BYTES)
+    assert bus.session._base_config().get_json("transport/link/rx/max_message_size") == str(bus.MAX_MESSAGE_BYTES)
     a, ep = listening_session()
     b = bus.open_session(endpoint=ep)
     try:

@@ -15,7 +15,7 @@ from mcap.data_stream import ReadDataStream
 from replay.mcapfile import McapFile
 from replay.reader import LogFiles, load_log
 from replay.writer import LogWriter
-from rig import wire
+from rig.bus import wire
 
 FS = 25600.0
 START = 1_700_000_000_000_000_000

@@ -5,7 +5,7 @@ import pytest
 
 from replay.reader import load_log
 from replay.writer import LogWriter
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
 FS = 25600.0

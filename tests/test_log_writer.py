@@ -8,7 +8,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from replay.recorder import SequenceTracker
 from replay.writer import LogWriter, split_name
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
 CAL = wire.calibration_message({"sensor": "velocity_pickup", "quantity": "velocity", "unit": "m/s",

@@ -115,11 +115,11 @@ class FakeSource:
         return {"rig_id": self.rig_id, "start_ns": self.start_ns}
 
     def status(self, **kw):
-        from rig import wire
+        from rig.bus import wire
         return wire.Outgoing("rig/t/status", "rig.v1.RigStatus", b"", kw["wall_ns"], 0)
 
     def blocks(self):
-        from rig import wire
+        from rig.bus import wire
         from rig.source import Block
         for k in range(1, 6):
             end_ns = self.start_ns + round(k * self.block_s * 1e9)     # the block's last sample ends
@@ -239,7 +239,7 @@ class TimedSource(FakeSource):
         self.stop_at = stop_at                # (k, StopFlag): making block k sets the flag
 
     def blocks(self):
-        from rig import wire
+        from rig.bus import wire
         from rig.source import Block
         for k in range(1, self.n + 1):
             time.sleep(self.slow.get(k, 0.0))

@@ -17,7 +17,8 @@ from mcap.reader import make_reader
 
 import jitter
 from loopback import free_endpoint, listening_session, until, wait_node
-from rig import bus, wire
+from rig import bus
+from rig.bus import wire
 from rig import wire_pb2 as pb
 from rig.cli import main
 

@@ -581,7 +581,7 @@ def test_socket_scan_sees_sockets():
 
 def test_default_session_listens_on_loopback_only_and_does_not_scout():
     # what bus puts in the config (the Python API does not expose a session's config)
-    base = bus._base_config()
+    base = bus.session._base_config()
     assert base.get_json("scouting/multicast/enabled") == "false"
     assert "[::]" in zenoh.Config().get_json("listen/endpoints")  # zenoh's own: every interface
 

@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 from loopback import listening_session, wait_node
 from replay.snapshot import SNAPSHOT_META, SnapshotRecorder, alarm_reason, snapshot_name
-from rig import wire
+from rig.bus import wire
 
 ROOT = Path(__file__).resolve().parents[1]
 S = 1_000_000_000

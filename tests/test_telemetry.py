@@ -17,7 +17,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 import jitter
 from loopback import free_endpoint, listening_session, plain_listening_peer, until
-from rig import wire
+from rig.bus import wire
 
 ROOT = Path(__file__).resolve().parents[1]
 LIVE_FLOOR_MS: list[np.ndarray] = []    # how late a plain sleep loop woke during the live run (ms)

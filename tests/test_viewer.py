@@ -21,7 +21,8 @@ import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from loopback import plain_listening_peer  # noqa: E402
-from rig import viewer, wire  # noqa: E402
+from rig import viewer
+from rig.bus import wire  # noqa: E402
 from rig.config import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

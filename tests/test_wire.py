@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
 CAL = {"sensor": "eddy_current_probe", "quantity": "displacement", "unit": "m",

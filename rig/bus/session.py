@@ -1,4 +1,4 @@
-"""Zenoh plumbing: the only module of the project that imports zenoh.
+"""Zenoh sessions, publishers, subscribers and queries (the bus room imports zenoh; no other room does).
 
 Default setup (docs/design.md): a peer session on ``tcp/127.0.0.1:7447``, listening there when
 the port is free and connecting to it otherwise (with ``listen``: listening there or
@@ -24,17 +24,15 @@ from __future__ import annotations
 
 import collections
 import json
-import math
 import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
-from .config import is_loopback
+from rig.config import is_loopback
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # zenoh's own default waits 1 s, then 2 s, then every 4 s between attempts: a router back
@@ -45,18 +43,9 @@ RECONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase
 # back before it counts as gone: nodes retry on their own period (ours 0.5 s, zenoh's
 # default up to 4 s), with room to spare. A killed node is declared gone this much later.
 REJOIN_S = 5.0
-# A link is closed when nothing came from the other side for the lease the other side
-# announced (transport/link/tx/lease); idle, each side sends a keep-alive every lease /
-# keep_alive. zenoh's default is 10 s: a frozen router goes unnoticed that long, and the
-# rig's blocks written into the stalled link meanwhile (~2.6 MB at 25.6 kHz, which the
-# sockets hold without a word) are lost when it closes. Ours: 3 s, 40x the longest pause
-# measured in a node (the recorder's GC, before gc.freeze, up to 70 ms; the soak's p99
-# publish lag 79 ms). A stalled link whose sockets fill before its lease ends (~20 MB
-# here, in 1-2 s at 10-20 MB/s) holds a BLOCK put, and stays open, until zenoh's
-# wait_before_close (transport/link/tx/queue/congestion_control/block: 5 s) ends both; that
-# one is left at its default, since for a link that is alive but whose consumer takes
-# nothing for that long it drops the sample without a word. The router announces its
-# own lease: examples/zenoh set the same.
+# A link is closed after the lease the other side announced with nothing from it: 3 s,
+# not zenoh's 10 s, so a frozen router is noticed before its stalled link swallows much
+# (the reasoning and the figures: docs/telemetry.md, "Link lease").
 LEASE_MS = 3000
 KEEP_ALIVE = 4          # zenoh's default: a keep-alive every 0.75 s on an idle link
 # The largest message a session takes from a link (zenoh's default is 1 GiB): the rig's
@@ -391,258 +380,3 @@ def query(session: zenoh.Session, key: str, timeout_s: float = 2.0) -> bytes | N
 def query_all(session: zenoh.Session, key_expr: str, timeout_s: float = 2.0) -> list[bytes]:
     """Every reply to a query on ``key_expr`` within the timeout."""
     return [r.ok.payload.to_bytes() for r in session.get(key_expr, timeout=timeout_s) if r.ok is not None]
-
-
-def token(session: zenoh.Session, key: str):
-    """A liveliness token: it disappears from the network when this node dies."""
-    return session.liveliness().declare_token(key)
-
-
-def watch_liveliness(session: zenoh.Session, key_expr: str,
-                     on_change: Callable[[str, bool], None]):
-    """Call ``on_change(key, alive)`` for tokens appearing (with history) and vanishing."""
-
-    def cb(sample: zenoh.Sample) -> None:
-        on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-
-    return session.liveliness().declare_subscriber(key_expr, cb, history=True)
-
-
-# How long a new publisher listens for others that publish as the same rig before it
-# starts: a node joining the bus learns the peers beyond the one it connects to by gossip,
-# and their tokens once it has linked to them (~0.1 s on one host); room to spare.
-CLAIM_WAIT_S = 1.0
-
-
-class Claim:
-    """This node's claim to publish as rig ``rig_id`` (``rig run``, ``rig replay``): a
-    liveliness token ``rig/<id>/publisher/<since_ns>-<zid>``. Two publishers under one rig
-    id would interleave their blocks under the same keys (a recorder could not tell them
-    apart); the older claim keeps the id, so of two nodes started together exactly one goes
-    on. ``holder`` says which older one holds it, after ``CLAIM_WAIT_S`` from the claim."""
-
-    def __init__(self, session: zenoh.Session, rig_id: str):
-        self.rig_id = rig_id
-        self.name = f"{time.time_ns():020d}-{session.zid()}"
-        self._t0 = time.monotonic()
-        self._lock = threading.Lock()
-        self._alive: set[str] = set()
-        self._token = token(session, f"rig/{rig_id}/publisher/{self.name}")
-        self._watch = watch_liveliness(session, f"rig/{rig_id}/publisher/*", self._on_change)
-
-    def _on_change(self, key: str, alive: bool) -> None:
-        with self._lock:
-            (self._alive.add if alive else self._alive.discard)(key.rsplit("/", 1)[-1])
-
-    def holder(self, wait_s: float = CLAIM_WAIT_S) -> str | None:
-        """The oldest other claim on the id, once ``wait_s`` have passed since ours; None when ours holds."""
-        time.sleep(max(0.0, self._t0 + wait_s - time.monotonic()))
-        with self._lock:
-            older = sorted(n for n in self._alive if n < self.name)
-        return older[0] if older else None
-
-    def check(self, what: str, wait_s: float = CLAIM_WAIT_S) -> None:
-        """BusError (one line naming rig.id) when an older publisher holds the id; the claim is then withdrawn."""
-        other = self.holder(wait_s)
-        if other is None:
-            return
-        self.close()
-        since = int(other.split("-", 1)[0])
-        raise BusError(f"rig.id '{self.rig_id}' is taken on this bus: another rig run or replay publishes as "
-                       f"rig/{self.rig_id}/ (for {max(0.0, (time.time_ns() - since) / 1e9):.0f} s); {what}")
-
-    def close(self) -> None:
-        for d in (self._watch, self._token):
-            try:
-                d.undeclare()
-            except zenoh.ZError:
-                pass                          # the session closed first
-
-
-class RouterLinks:
-    """This session's links to routers as zenoh reports them opening and closing (its
-    transport events), each change kept with when it happened. Polling the router count
-    instead misses an outage that ends between two polls, or while the poller is held up
-    (seen: a rig whose count never read 0 through a 1.5 s link cut). ``clock`` in seconds."""
-
-    def __init__(self, session: zenoh.Session, clock: Callable[[], float] = time.monotonic):
-        self._clock, self._lock = clock, threading.Lock()
-        self._open: set[str] = set()
-        self._changes: list[tuple[float, int]] = []
-        # the links open now read here, not as the listener's history: that comes later, on
-        # zenoh's thread, and the count would read 0 until then
-        self._listener = session.info.declare_transport_events_listener(self._on_event)
-        with self._lock:
-            self._open |= {str(t.zid) for t in session.info.transports() if t.whatami == zenoh.WhatAmI.ROUTER}
-            if self._open:
-                self._changes.append((self._clock(), len(self._open)))
-
-    def _on_event(self, event: zenoh.TransportEvent) -> None:
-        if event.transport.whatami != zenoh.WhatAmI.ROUTER:
-            return
-        zid = str(event.transport.zid)
-        with self._lock:
-            (self._open.add if event.kind == zenoh.SampleKind.PUT else self._open.discard)(zid)
-            self._changes.append((self._clock(), len(self._open)))
-
-    @property
-    def count(self) -> int:
-        """How many routers this session has a link to now (0 for a peer without one)."""
-        with self._lock:
-            return len(self._open)
-
-    def changes(self) -> list[tuple[float, int]]:
-        """Since the last call, in order: (when, the router count after the change)."""
-        with self._lock:
-            out, self._changes = self._changes, []
-        return out
-
-    def close(self) -> None:
-        self._listener.undeclare()
-
-
-@dataclass
-class Uplink:
-    """Is this node cut off from its router, and have the nodes it listens to left? Pure:
-    fed the router count, their liveliness and a clock (s). A node that never had a router
-    (the default peers) is never cut off."""
-    had_router: bool = False
-    lost_at: float | None = None          # when the last router went, while cut off
-    back_at: float = -math.inf            # when a router came back last
-    outages: list[float] = field(default_factory=list)   # durations of past outages (s)
-    left_at: float | None = None          # since when none of the watched nodes is alive
-
-    @property
-    def cut_off(self) -> bool:
-        return self.lost_at is not None
-
-    def settled(self, now: float, rejoin_s: float = REJOIN_S) -> bool:
-        """Connected, and for ``rejoin_s`` since the last reconnection: a node whose token
-        is missing now has gone, it is not still reconnecting (nor are we cut off)."""
-        return not self.cut_off and now - self.back_at >= rejoin_s
-
-    def left(self, alive: list[bool], now: float, rejoin_s: float = REJOIN_S) -> bool:
-        """Have the watched nodes (``alive``: their tokens, once seen) left for good? None
-        alive for ``rejoin_s`` (a dropped link is back by then) while we were ``settled``."""
-        if not alive or any(alive):
-            self.left_at = None
-            return False
-        self.left_at = now if self.left_at is None else self.left_at
-        return now - self.left_at >= rejoin_s and self.settled(now, rejoin_s)
-
-    def update(self, n_routers: int, now: float) -> str | None:
-        """Note the router count; return "lost" or "back" when that changed, else None."""
-        if n_routers and self.lost_at is not None:
-            self.outages.append(now - self.lost_at)
-            self.lost_at, self.back_at = None, now
-            return "back"
-        if n_routers:
-            self.had_router = True
-        elif self.had_router and self.lost_at is None:
-            self.lost_at = now
-            return "lost"
-        return None
-
-
-class Sender:
-    """Puts on a thread of its own, so that a put that blocks (a stalled link whose queue
-    is full: zenoh holds a BLOCK put until there is room or the link closes) never holds up
-    a paced caller. ``send`` hands a batch of (publisher, payload) and waits up to ``wait_s``
-    for it to leave (so that, normally, the caller's next computation does not compete with
-    the puts for the GIL); batches handed meanwhile queue behind it, and once the oldest one has
-    waited ``hold_s`` new ones are refused (``send`` returns False, the caller counts them)."""
-
-    def __init__(self, *, wait_s: float, hold_s: float, clock: Callable[[], float] = time.monotonic,
-                 attachment: bytes | None = None):
-        self.wait_s, self.hold_s, self._clock = wait_s, hold_s, clock
-        self.attachment = attachment          # on every put: who sent it (wire.source_mark)
-        self._queue: collections.deque = collections.deque()      # (handed at, batch)
-        self._cv = threading.Condition()
-        self._handed = self._done = 0
-        self._closed = False
-        self._thread = threading.Thread(target=self._run, name="bus-sender", daemon=True)
-        self._thread.start()
-
-    def stuck_s(self) -> float:
-        """How long the oldest batch not yet sent has waited (0 when none waits)."""
-        with self._cv:
-            return self._clock() - self._queue[0][0] if self._queue else 0.0
-
-    def send(self, batch: list) -> bool:
-        """Hand ``batch``; False when refused (the link took nothing for ``hold_s``)."""
-        with self._cv:
-            now = self._clock()
-            if self._queue and now - self._queue[0][0] > self.hold_s:
-                return False
-            self._queue.append((now, batch))
-            self._handed += 1
-            mine = self._handed
-            self._cv.notify_all()
-            if len(self._queue) == 1:         # behind a stuck batch, waiting would only cost the pace
-                self._cv.wait_for(lambda: self._done >= mine, self.wait_s)
-        return True
-
-    def flush(self, timeout_s: float) -> bool:
-        """Wait until everything handed has left (up to ``timeout_s``); True when it has."""
-        with self._cv:
-            return self._cv.wait_for(lambda: self._done >= self._handed, timeout_s)
-
-    def close(self, timeout_s: float = 1.0) -> None:
-        """Send what is queued (up to ``timeout_s``), then stop the thread (never waits
-        longer: a put stuck in a stalled link is left to zenoh)."""
-        self.flush(timeout_s)
-        with self._cv:
-            self._closed = True
-            self._cv.notify_all()
-        self._thread.join(0.1)
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                self._cv.wait_for(lambda: self._queue or self._closed)
-                if not self._queue:
-                    return
-                _, batch = self._queue[0]
-            att = {} if self.attachment is None else {"attachment": self.attachment}
-            for pub, payload in batch:
-                try:
-                    pub.put(payload, **att)
-                except zenoh.ZError:
-                    pass                      # undeclared or closed meanwhile: nowhere to go
-            with self._cv:
-                self._queue.popleft()
-                self._done += 1
-                self._cv.notify_all()
-
-
-# Python hands the GIL to a waiting thread every 5 ms by default; zenoh's callback thread
-# (stamping a message's arrival) and a paced sender (due now) waited that long behind a
-# decoding or computing thread: the 1x replay's p99 was 6-11 ms on a loaded machine (3 of 4
-# runs), 0 of 6 at 0.5 ms.
-GIL_SWITCH_S = 0.0005
-
-
-def quick_gil_handoff(interval_s: float = GIL_SWITCH_S) -> Callable[[], None]:
-    """Shorten the interpreter's GIL switch interval to ``interval_s`` (never lengthen it);
-    returns the function that restores it (call it in a ``finally``)."""
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(min(before, interval_s))
-    return lambda: sys.setswitchinterval(before)
-
-
-class StopFlag:
-    """Set from a signal handler or another thread; waited on by loops."""
-
-    def __init__(self):
-        self._ev = threading.Event()
-        self.reason = ""
-
-    def set(self, reason: str = "") -> None:
-        self.reason = self.reason or reason
-        self._ev.set()
-
-    def is_set(self) -> bool:
-        return self._ev.is_set()
-
-    def wait(self, timeout_s: float) -> bool:
-        return self._ev.wait(timeout_s)

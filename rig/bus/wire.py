@@ -17,7 +17,7 @@ import numpy as np
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import DecodeError, Message
 
-from . import wire_pb2 as pb
+from rig import wire_pb2 as pb
 
 DEFAULT_RIG_ID = "virtual"
 CHANNELS = ("disk1_v", "disk1_h", "disk2_v", "disk2_h",
