@@ -26,7 +26,7 @@ from scipy import signal
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig import dsp  # noqa: E402
+from rig.diagnostics import dsp  # noqa: E402
 from rig.cli import main as rig_main  # noqa: E402
 
 CHANNELS = ("disk1_v", "disk1_h", "disk2_v", "disk2_h", "support3_v", "support3_h", "frame3_v", "frame3_h")
@@ -109,8 +109,10 @@ def main() -> None:
     (work / "plots").mkdir(exist_ok=True)
 
     # 1) analysis without plots: point --plots at nothing by timing the pieces in-process
-    from rig.diagnose import diagnose_arrays, load_channels, _clean
-    from rig.detect import DetectParams
+    from rig.diagnostics.analysis import diagnose_arrays
+    from rig.diagnostics.loaders import load_channels
+    from rig.diagnostics.report import _clean
+    from rig.diagnostics.detect import DetectParams
 
     cpu0 = os.times()
     t0 = time.perf_counter()

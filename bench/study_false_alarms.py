@@ -21,9 +21,9 @@ from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig import dsp  # noqa: E402
-from rig.detect import DetectParams  # noqa: E402
-from rig.diagnose import analyse_channel  # noqa: E402
+from rig.diagnostics import dsp  # noqa: E402
+from rig.diagnostics.detect import DetectParams  # noqa: E402
+from rig.diagnostics.analysis import analyse_channel  # noqa: E402
 
 FS = 8192.0
 

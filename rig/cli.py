@@ -468,7 +468,7 @@ def _readable(path: str | None, flag: str) -> None:
 
 def _diagnose(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     channels = [c.strip() for v in args.channels for c in v.split(",") if c.strip()] if args.channels else None
-    diagnose = importlib.import_module("rig.diagnose")
+    diagnose = importlib.import_module("rig.diagnostics.report")
     if args.live:
         if args.file is not None:
             raise UsageError("give either FILE or --live, not both")

@@ -86,7 +86,7 @@ def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = 
         Path(json_path).write_text(json.dumps(doc, indent=1))
         print(f"wrote {quoted(json_path)}")
     if plot_path is not None:
-        from rig.plots import campbell_plot
+        from rig.diagnostics.plots import campbell_plot
 
         campbell_plot(camp, crit, f_st0, Path(plot_path))
         print(f"wrote {quoted(plot_path)}")
@@ -135,7 +135,8 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
         # one analysis, the same defaults
         from sim.modal import stator_mode
 
-        from rig.diagnose import diagnose_arrays, format_ratios
+        from rig.diagnostics.analysis import diagnose_arrays
+        from rig.diagnostics.report import format_ratios
 
         f_frame = stator_mode(sim.model)
         names = [f"{s}_y" for s in ("disk1", "disk2", "support3", "frame3") if f"{s}_y" in res.y]

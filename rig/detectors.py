@@ -31,7 +31,7 @@ files inside the spec's own folder tree (and this package's modules) unless told
 
 Built-in detectors (per window of ``window_s``, score = largest over ``channels``):
 
-- ``fm_sideband`` — the rig's f_M ± k·f_r detector (rig.detect.analyse_window): the
+- ``fm_sideband`` — the rig's f_M ± k·f_r detector (rig.diagnostics.detect.analyse_window): the
   score is the margin (dB) of its decision, min(SNR(f_M) − T_line, max SNR(f_M ± f_r) −
   T_sideband): it detects exactly when the score is > 0. Where no line clears T_line the
   strongest unlocked bin of the band stands in for f_M (so every window has a score).
@@ -58,8 +58,8 @@ import numpy as np
 
 from sim.bearing import defect_orders
 
-from rig import detect, dsp
-from rig.detect import DetectParams
+from rig.diagnostics import detect, dsp
+from rig.diagnostics.detect import DetectParams
 
 STATOR_PICKUPS = ("frame3_v", "frame3_h", "support3_v", "support3_h")
 PROBES = ("disk1_v", "disk1_h", "disk2_v", "disk2_h")
@@ -85,7 +85,7 @@ class RunData:
 
     def speed_and_angle(self) -> tuple[np.ndarray, np.ndarray]:
         """f_r (Hz) and shaft angle (rad) per sample: from the keyphasor (missed pulses filled
-        in by rig.dsp.clean_pulses) when it has pulses over the record, else from ``rpm``."""
+        in by rig.diagnostics.dsp.clean_pulses) when it has pulses over the record, else from ``rpm``."""
         if "_speed" not in self.__dict__:
             t = self.times_s()
             kp = np.asarray(self.keyphasor_s, float)
@@ -169,7 +169,7 @@ def _best_per_window(data: RunData, channels, window_s: float | None,
 def fm_sideband(data: RunData, *, channels=STATOR_PICKUPS, window_s: float | None = None,
                 band_hz=(100.0, 1000.0), pfa: float = 1e-3, pfa_sideband: float = 1e-3,
                 locked_orders=None, require: str = "sideband") -> Iterator[Detection]:
-    """The f_M ± k·f_r detector of rig.detect (module docstring): one detection per window,
+    """The f_M ± k·f_r detector of rig.diagnostics.detect (module docstring): one detection per window,
     the channel with the largest margin. ``band_hz``: where f_M is searched (default
     100–1000 Hz, the band of the stator's local modes; the full band would also take the
     2–3 kHz journal-on-contact resonance of a tight bearing, which is modulated by f_r too).
@@ -178,7 +178,7 @@ def fm_sideband(data: RunData, *, channels=STATOR_PICKUPS, window_s: float | Non
     score = the margin of the f_M line)."""
     if require not in ("sideband", "line"):
         raise ValueError(f"detector fm_sideband: require must be 'sideband' or 'line' (got {require!r})")
-    from rig.diagnose import bearing_orders
+    from rig.diagnostics.analysis import bearing_orders
 
     cfg = data.meta.get("config") or {}
     lo = tuple(bearing_orders(cfg)) if locked_orders is None else tuple(locked_orders)

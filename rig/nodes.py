@@ -283,9 +283,9 @@ def simulate_to_mcap(cfg: dict, profile: Profile, out: Path, *, rig_id: str, pro
 def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s: float,
                   params, channels: list[str] | None = None, f_m_hz: float | None = None) -> int:
     """``rig diagnose --live``: reports on ``rig/<id>/diag/<channel>`` for every window, an
-    alert line when a channel's latched alarm (:class:`rig.diag_live.Alarm`) is raised or
+    alert line when a channel's latched alarm (:class:`rig.diagnostics.live.Alarm`) is raised or
     cleared; until SIGINT/SIGTERM or the rig finishes."""
-    from rig.diag_live import Alarm, LiveAnalyzer
+    from rig.diagnostics.live import Alarm, LiveAnalyzer
 
     rid = cfg["rig"]["id"]
     analyzer = LiveAnalyzer(window_s=window_s, hop_s=hop_s, params=params, rig_id=rid,

@@ -1,12 +1,12 @@
-"""rig.detect on synthetic signals of known content, one window at a time: f_M and
+"""rig.diagnostics.detect on synthetic signals of known content, one window at a time: f_M and
 f_M ± k·f_r found and measured, the carrier told from its sidebands, harmonics and other
 speed-locked lines never taken for f_M, the false-alarm rate on noise."""
 
 import numpy as np
 import pytest
 
-from rig import dsp
-from rig.detect import DetectParams, analyse_window, carrier, line_ratios, threshold, threshold_mean
+from rig.diagnostics import dsp
+from rig.diagnostics.detect import DetectParams, analyse_window, carrier, line_ratios, threshold, threshold_mean
 
 FS = 8192.0
 N = 8192                                    # 1 s windows, 1 Hz bins
@@ -249,7 +249,7 @@ def test_threshold_of_an_average_falls_with_the_windows_and_holds_its_rate():
 
 
 def _snr(x):
-    from rig import detect
+    from rig.diagnostics import detect
 
     return detect.prepare(x, 4096.0, 30.0).snr
 

@@ -86,7 +86,7 @@ def test_fm_margin_without_a_line_does_not_score_a_skirt_of_2x():
     """Speed-locked content only (a strong 1X and an off-bin 2X over a weak noise floor): no
     line clears the threshold, and the fallback's stand-in for f_M must not be a bin in the
     skirt of 2X just outside its locked zone (that scored healthy runs +25–42 dB)."""
-    from rig.detect import DetectParams
+    from rig.diagnostics.detect import DetectParams
     from rig.detectors import fm_margin
 
     fs, n, f_r = 25600.0, 25600, 95.7075          # 1 s window; 2X = 191.4 Hz, 0.4 bin off

@@ -7,8 +7,8 @@ import pytest
 
 from rig.bus import wire
 from rig import wire_pb2 as pb
-from rig.detect import DetectParams
-from rig.diag_live import LiveAnalyzer
+from rig.diagnostics.detect import DetectParams
+from rig.diagnostics.live import LiveAnalyzer
 
 FS = 25600.0
 CAL = wire.calibration_message({"quantity": "velocity", "unit": "m/s", "sensitivity_v_per_unit": 1.0,
@@ -100,7 +100,7 @@ def test_a_gap_restarts_the_window_instead_of_splicing():
 
 
 def test_alarm_needs_two_detected_windows_in_a_row_and_six_clear_ones_to_reset():
-    from rig.diag_live import Alarm
+    from rig.diagnostics.live import Alarm
 
     a = Alarm(on_after=2, off_after=6)
     flips = [True, False, True, False, True, True]            # a decision flipping near threshold
@@ -115,8 +115,8 @@ def test_live_and_offline_decide_the_same_windows_of_a_ramp():
     the live analyser (past windows only) and `rig diagnose`'s analysis (the whole run)
     name the same f_M and decide the same 1 s windows alike once the line has been
     followed over a few seconds of speed change."""
-    from rig import dsp
-    from rig.diagnose import analyse_channel
+    from rig.diagnostics import dsp
+    from rig.diagnostics.analysis import analyse_channel
 
     n = int(16 * FS)
     t = np.arange(n) / FS

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig import dsp
+from rig.diagnostics import dsp
 from rig.cli import main
-from rig.detect import DetectParams
-from rig.diagnose import analyse_channel, load_channels, speed_and_angle
+from rig.diagnostics.detect import DetectParams
+from rig.diagnostics.analysis import analyse_channel, speed_and_angle
+from rig.diagnostics.loaders import load_channels
 
 ROOT = Path(__file__).resolve().parents[1]
 FS = 4096.0
@@ -195,7 +196,7 @@ def test_subprocess_no_traceback(tmp_path):
 
 
 def test_params_reach_the_detector(tmp_path, record):
-    from rig.diagnose import diagnose_file
+    from rig.diagnostics.analysis import diagnose_file
 
     f = _write_npz(tmp_path / "run.npz", record)
     doc = diagnose_file(f, channels=["fm"], params=DetectParams(band_hz=(100.0, 200.0)))
@@ -203,7 +204,7 @@ def test_params_reach_the_detector(tmp_path, record):
 
 
 def test_probe_pairs_and_precession():
-    from rig.diagnose import precession_at, probe_pairs
+    from rig.diagnostics.analysis import precession_at, probe_pairs
 
     assert probe_pairs(["disk1_v", "disk1_h", "frame3_y", "frame3_z", "frame3_y_vel", "frame3_z_vel", "x"]) == [
         ("disk1_v", "disk1_h"), ("frame3_y", "frame3_z"), ("frame3_y_vel", "frame3_z_vel")]

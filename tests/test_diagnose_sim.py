@@ -3,7 +3,7 @@ physics states (paper §4.2); the paper's own magnitudes are documented deviatio
 (docs/calibration.md).
 
 Each run is 1 s settle + 2 s at a steady speed (about a second of wall time once numba has
-compiled), analysed in 1 s windows by the one-window detector (rig.detect.analyse_window:
+compiled), analysed in 1 s windows by the one-window detector (rig.diagnostics.detect.analyse_window:
 at one speed `rig diagnose` names no f_M, a stator line cannot be told from a whirl there).
 Displacement, vertical (y), as the paper's Fig. 18. Rows the model does not meet are strict
 xfails with the measured values.
@@ -12,10 +12,10 @@ xfails with the measured values.
 import numpy as np
 import pytest
 
-from rig import dsp
+from rig.diagnostics import dsp
 from rig.config import load_config
-from rig.detect import DetectParams, analyse_window, line_ratios
-from rig.diagnose import bearing_orders
+from rig.diagnostics.detect import DetectParams, analyse_window, line_ratios
+from rig.diagnostics.analysis import bearing_orders
 from sim.calibrate import line_ratios as calib_line_ratios
 
 pytestmark = pytest.mark.slow

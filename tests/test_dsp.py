@@ -1,11 +1,11 @@
-"""rig.dsp on analytic inputs: a 2 V sine reads 2 V, orders, tach, vectors, full spectrum."""
+"""rig.diagnostics.dsp on analytic inputs: a 2 V sine reads 2 V, orders, tach, vectors, full spectrum."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rig import dsp
+from rig.diagnostics import dsp
 
 FS = 2560.0
 

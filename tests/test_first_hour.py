@@ -310,7 +310,7 @@ def test_a_topic_changes_hands_only_after_its_publisher_fell_silent():
 # ---------------------------------------------------------------- small inconsistencies
 
 def test_an_exported_csv_reads_back_at_the_rate_it_was_recorded(tmp_path):
-    from rig.diagnose import load_channels
+    from rig.diagnostics.loaders import load_channels
 
     src = _log(tmp_path / "a.mcap", 50)
     assert main(["export", str(src), "--to", "csv"]) == 0
@@ -385,7 +385,7 @@ def test_diagnose_images_say_their_units_and_are_named_after_their_recording(tmp
     recordings analysed into one folder do not overwrite each other."""
     import matplotlib.image
 
-    from rig.plots import diagnose_plots
+    from rig.diagnostics.plots import diagnose_plots
 
     fs, n = 2560.0, 2560 * 4
     t = np.arange(n) / fs
@@ -423,7 +423,7 @@ def _pickup_with_spall(fs: float, n: int, f_r: float, order: float, rng) -> np.n
 def test_the_envelope_spectrum_reads_a_modulation_index():
     """A 3 kHz carrier of 2 units amplitude-modulated at 100 Hz with index 0.5: its
     envelope's 100 Hz line is 0.5 · 2 = 1 unit."""
-    from rig.dsp import envelope_spectrum
+    from rig.diagnostics.dsp import envelope_spectrum
 
     fs, n = 25600.0, 25600
     t = np.arange(n) / fs
@@ -440,7 +440,8 @@ def test_diagnose_shows_the_envelope_at_the_bearings_kinematic_orders():
     """Impacts at BPFO stand out of the envelope spectrum at BPFO on the pickup that has
     them (and not at BPFI); a pickup of noise shows nothing; probes (m) get no envelope."""
     from rig.config import load_config
-    from rig.diagnose import crb_defect_orders, diagnose_arrays, format_table
+    from rig.diagnostics.analysis import crb_defect_orders, diagnose_arrays
+    from rig.diagnostics.report import format_table
 
     rng = np.random.default_rng(3)
     fs, n, rpm = 25600.0, 25600 * 3, 3000.0
@@ -463,7 +464,7 @@ def test_diagnose_prints_every_amplitude_with_its_unit_and_the_windows_it_used(t
     gives each channel's unit, and the table names the number of windows it took."""
     import json
 
-    from rig.diagnose import command
+    from rig.diagnostics.report import command
 
     fs, n = 2560.0, 2560 * 3
     t = np.arange(n) / fs
@@ -484,7 +485,7 @@ def test_diagnose_prints_every_amplitude_with_its_unit_and_the_windows_it_used(t
 
 
 def test_two_json_outputs_in_one_folder_keep_their_own_images(tmp_path):
-    from rig.diagnose import command
+    from rig.diagnostics.report import command
 
     fs, n = 2560.0, 2560 * 2
     t = np.arange(n) / fs

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from rig.bus import wire
 from rig import wire_pb2 as pb
 from rig.config import ConfigError, load_config
-from rig.diag_live import LiveAnalyzer
+from rig.diagnostics.live import LiveAnalyzer
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SCHEMAS = sorted(wire.BY_SCHEMA)

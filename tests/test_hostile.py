@@ -438,7 +438,7 @@ def test_viewer_per_key_state_is_bounded_against_a_flood_of_channel_names():
 @FEW
 @given(st.lists(BUS_MESSAGE, min_size=1, max_size=25))
 def test_live_diagnostics_survive_any_valid_message(drawn):
-    from rig.diag_live import MAX_CHANNELS, LiveAnalyzer
+    from rig.diagnostics.live import MAX_CHANNELS, LiveAnalyzer
 
     a = LiveAnalyzer(rig_id="v", window_s=0.02, hop_s=0.01)
     for key, schema, data in _good_block_items() + _bus_items(drawn):

@@ -1,4 +1,4 @@
-"""The run-level identification (rig.lines through rig.diagnose.analyse_channel) on
+"""The run-level identification (rig.diagnostics.lines through rig.diagnostics.analysis.analyse_channel) on
 synthetic records of known content, drawn with random seeds over wide ranges: speed
 1500–6800 rpm, f_M 230–650 Hz, modulation index 0.5–1, line SNR 12–24 dB, ramps up to
 750 rpm/s; and the negative controls: harmonics only, an order on the stator band, a rotor
@@ -8,9 +8,9 @@ The signals are sums of sines: test inputs, not the product's simulation."""
 import numpy as np
 import pytest
 
-from rig import dsp
-from rig.detect import DetectParams, analyse_window
-from rig.diagnose import analyse_channel
+from rig.diagnostics import dsp
+from rig.diagnostics.detect import DetectParams, analyse_window
+from rig.diagnostics.analysis import analyse_channel
 
 FS = 8192.0
 N = 8192                                  # 1 s windows, 1 Hz bins

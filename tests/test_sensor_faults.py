@@ -60,7 +60,7 @@ def test_noise_burst_raises_the_noise_in_its_window_only(healthy):
 
 
 def test_missed_keyphasor_pulses_and_the_speed_still_read(healthy):
-    from rig import dsp
+    from rig.diagnostics import dsp
 
     a = _arrays([{"type": "keyphasor_miss", "probability": 0.1}], duration=2.0)
     healthy = _arrays([], duration=2.0)

@@ -1,7 +1,7 @@
 """One window of one channel: its spectrum, floor and candidate lines not locked to speed,
 the measurements at a given f_M and f_M ± k·f_r (read along the shaft angle during a ramp),
 the speed-locked orders present, and the one-window detector :func:`analyse_window`. The
-run-level identification that decides f_M over all windows is rig.lines.
+run-level identification that decides f_M over all windows is rig.diagnostics.lines.
 
 How a line is told from speed-locked lines in one window:
 
@@ -47,7 +47,7 @@ import numpy as np
 from scipy import fft as sfft
 from scipy.special import gammainccinv, gammaln
 
-from rig import dsp
+from rig.diagnostics import dsp
 
 TWO_PI = 2.0 * np.pi
 SWEPT_BINS = 8.0        # a window whose 2X sweeps more bins than this gets its floor between the orders
@@ -587,7 +587,7 @@ def analyse_window(x, fs: float, f_r, *, angle_rad=None, params: DetectParams = 
     ``snr_f_m_db``, ``sidebands`` [{k, freq_hz, amplitude, ratio_to_1x, snr_db,
     on_locked_line}], ``detected`` (f_M and a k = ±1 sideband over their thresholds),
     ``threshold_db``, ``threshold_sideband_db``. A run's f_M is decided over all its
-    windows instead (rig.lines); this is the one-window detector (rig.detectors).
+    windows instead (rig.diagnostics.lines); this is the one-window detector (rig.detectors).
     """
     return _analyse(_Frame(x, fs, f_r, angle_rad, params), params)
 
@@ -640,7 +640,7 @@ def line_ratios(x, fs: float, f_r, f_m_hz: float, *, angle_rad=None,
 # ---------------------------------------------------------------- what the run-level analysis takes
 
 def window_lines(fr: _Frame, p: DetectParams, *, max_lines: int = 16) -> dict:
-    """A window's part of the run-level identification (rig.lines): speed, 1X/2X, and its
+    """A window's part of the run-level identification (rig.diagnostics.lines): speed, 1X/2X, and its
     candidate lines (:func:`_lines`) over the threshold that one noise bin of the band
     exceeds per window (:func:`threshold` at pfa = 1): ``lines`` an (n, 3) array of
     frequency (Hz), amplitude and SNR (power/floor), strongest first; ``active_orders``: the
@@ -660,7 +660,7 @@ def window_lines(fr: _Frame, p: DetectParams, *, max_lines: int = 16) -> dict:
 
 
 def measure_at(fr: _Frame, f0_hz: float, k_max: int) -> dict:
-    """Raw measurements for the decision at a given f0 (rig.lines.decide): the line at f0
+    """Raw measurements for the decision at a given f0 (rig.diagnostics.lines.decide): the line at f0
     and on the paths f0 + k·f_r(t), |k| ≤ k_max, each (frequency, amplitude, SNR, SNR on
     the path) (:func:`_path`), and whether the bin at f0 could be window leakage of a
     stronger neighbour (``leak``)."""

@@ -3,9 +3,9 @@
 ``LiveAnalyzer`` is pure (messages in, reports out, no bus): it keeps the last window of
 each channel in engineering units, the speed readings and the keyphasor pulses, and every
 ``hop_s`` of data it adds each channel's latest window to the run-level identification of
-rig.lines (``RunLines``, the same as `rig diagnose` runs offline, over the last
+rig.diagnostics.lines (``RunLines``, the same as `rig diagnose` runs offline, over the last
 ``history_s``) and reports that window's decision at the run's f_M so far: the rule of
-``rig.lines.decide``, with the neighbouring windows before it only. ``rig.nodes.diagnose_live``
+``rig.diagnostics.lines.decide``, with the neighbouring windows before it only. ``rig.nodes.diagnose_live``
 is the node loop on zenoh.
 """
 
@@ -18,12 +18,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rig import detect
+from rig.diagnostics import detect
 from rig.bus import wire
 from rig import wire_pb2 as pb
-from rig.detect import DetectParams
-from rig.dsp import shaft_angle
-from rig.lines import RunLines, SteadyAverage
+from rig.diagnostics.detect import DetectParams
+from rig.diagnostics.dsp import shaft_angle
+from rig.diagnostics.lines import RunLines, SteadyAverage
 
 
 @dataclass

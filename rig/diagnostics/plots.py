@@ -75,7 +75,7 @@ def diagnose_plots(doc: dict, chans: dict, fs: float, rpm: np.ndarray, out_dir: 
     at steady speed) with the orders n·f_r and the f_M ± k·f_r found marked, and one Bode
     plot (1X amplitude and phase lag against rpm), one column per unit (m and m/s never
     share an axis). Named by ``plot_names``."""
-    from rig.dsp import rpm_frequency_map, waterfall
+    from rig.diagnostics.dsp import rpm_frequency_map, waterfall
 
     plt = _plt()
     out_dir = Path(out_dir)
@@ -184,7 +184,7 @@ def envelope_plot(x: np.ndarray, fs: float, windows: list[dict], env: dict, name
     """The envelope spectrum of one channel against order (each window's spectrum over its
     own f_r, averaged: a ramp's lines stay sharp), with the bearing's kinematic orders and
     their first three harmonics as cursors."""
-    from rig.dsp import envelope_spectrum
+    from rig.diagnostics.dsp import envelope_spectrum
 
     plt = _plt()
     grid = np.linspace(0.0, 3.2 * max(env["orders"].values()), 2000)

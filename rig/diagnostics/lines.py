@@ -6,7 +6,7 @@ rotor mode and moves with speed (not locked to an order); a speed-locked family 
 n·f_r, roller-pass combinations m·f_r + n·f_v, their sums with a whirl) moves with f_r. One
 window cannot tell these apart; the run can. The rules (docs/diagnostics.md):
 
-- **Tracks.** Each window's candidate lines (rig.detect.window_lines: about one noise bin
+- **Tracks.** Each window's candidate lines (rig.diagnostics.detect.window_lines: about one noise bin
   per window passes) are linked from window to window (nearest to the track's predicted
   frequency, gaps of up to ``MAX_GAP`` windows bridged). At steady speed the windows are
   also averaged (Welch: the mean of their SNR spectra, :class:`SteadyAverage`) and the lines
@@ -20,10 +20,10 @@ window cannot tell these apart; the run can. The rules (docs/diagnostics.md):
   ``rotor whirl`` otherwise (with its own ± m·f_r family).
 - **Significance.** A fixed line is a line when its SNRs on the windows of its span,
   averaged (speed-compensated for the sidebands: read along f0 ± f_r(t)), exceed
-  ``rig.detect.threshold_mean``: over all bins of the band and all spans of the run, so
+  ``rig.diagnostics.detect.threshold_mean``: over all bins of the band and all spans of the run, so
   P(a noise-only run shows one) ≤ ``params.pfa``.
 - **Carrier.** In a family f0 + j·f_r the carrier is the member whose ± f_r partners both
-  exist (rig.detect.carrier); along a ramp only the carrier is fixed in frequency.
+  exist (rig.diagnostics.detect.carrier); along a ramp only the carrier is fixed in frequency.
 - **f_M.** The stator line with f_M ± f_r detected in the most windows (then the strongest).
   In a steady run (speed within ``STEADY_RUN``) no line can be confirmed as a stator line:
   none is named; the carriers of the steady families that are not one another's sums with
@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig import detect, dsp
-from rig.detect import DetectParams
+from rig.diagnostics import detect, dsp
+from rig.diagnostics.detect import DetectParams
 
 STATOR_SLOPE = 0.05     # Hz of line per Hz of shaft speed: a stator line moves less
 TOL_BINS = 1.5          # frequencies this close (bins) are the same line
@@ -311,7 +311,7 @@ class SteadyAverage:
     ``STEADY_SPEED`` (relative) are averaged (the mean of their SNR spectra, each window
     against its own floor) and the lines of the average returned when the stretch ends
     (at least ``min_windows`` windows): local maxima of the mean over
-    ``rig.detect.threshold_mean`` (all bins of the band, all spans of the run's
+    ``rig.diagnostics.detect.threshold_mean`` (all bins of the band, all spans of the run's
     ``n_windows``), searched where every window of the stretch could search, not leakage
     of a stronger neighbour in the averaged spectrum."""
 
@@ -325,7 +325,7 @@ class SteadyAverage:
         self.f_r = None
 
     def add(self, j: int, fr) -> list[dict]:
-        """Window j (a rig.detect.prepare'd window); the lines of the stretch it ended."""
+        """Window j (a rig.diagnostics.detect.prepare'd window); the lines of the stretch it ended."""
         steady = fr.fr_hi - fr.fr_lo <= STEADY_SPEED * fr.fr
         out = []
         if self.k and (not steady or abs(fr.fr - self.f_r) > STEADY_SPEED * self.f_r
@@ -383,7 +383,7 @@ def _spans(n: int) -> float:
 
 def decide(meas: dict, masked: dict[int, bool], t_line: float, t_sb: float) -> tuple[bool, bool, bool]:
     """(detected, ambiguous, line) of one window at a given f_M from its
-    rig.detect.measure_at and the masks of its paths (k → a speed-locked line present
+    rig.diagnostics.detect.measure_at and the masks of its paths (k → a speed-locked line present
     crosses it): the line over ``t_line`` and a k = ±1 sideband over ``t_sb`` on an unmasked
     path; ambiguous when the line's path is masked, when the bin at f_M could be leakage of
     a stronger neighbour, or when every ±1 path there is masked."""
@@ -398,7 +398,7 @@ def masked_paths(f0: float, ks, windows: dict[int, dict], active: dict[int, np.n
                  tol_bins: float, *, look_ahead: bool) -> dict[int, bool]:
     """For each k of ``ks``: does a speed-locked line that is present cross the path
     f0 + k·f_r(t) in window j? ``windows``: index → window (f_r_lo, f_r_hi, df_hz);
-    ``active``: index → the orders standing out there (rig.detect.active_orders).
+    ``active``: index → the orders standing out there (rig.diagnostics.detect.active_orders).
 
     An order o crosses the path when f0 lies in its zone relative to it, (o − k)·f_r over
     the window ± tol_bins. Whether it is present is not read where it crosses (a line there
@@ -562,7 +562,7 @@ class _Channel:
     tracker: Tracker | None = None
     windows: dict = field(default_factory=dict)       # j → window_lines record (+ t_start, t_end)
     track_of: dict = field(default_factory=dict)      # j → the track of each of its lines
-    meas: dict = field(default_factory=dict)          # j → {f0: rig.detect.measure_at}
+    meas: dict = field(default_factory=dict)          # j → {f0: rig.diagnostics.detect.measure_at}
     active: dict = field(default_factory=dict)        # j → sorted array of the orders present
     decided: dict = field(default_factory=dict)       # (j, f0) → (detected, ambiguous, line, masks)
     infos: list | None = None
@@ -714,7 +714,7 @@ class RunLines(_Report):
     def stats(self, channel: str, f0: float, span: tuple[float, float] | None, *, look_ahead: bool = True) -> dict:
         """On one channel at f0: windows detected / ambiguous / with the line, and the
         averages over the span's windows (SNR on the path, masked windows left out) of the
-        line and of f0 ± f_r, each against rig.detect.threshold_mean."""
+        line and of f0 ± f_r, each against rig.diagnostics.detect.threshold_mean."""
         c = self.ch[channel]
         p = self.p
         js = [j for j in sorted(c.meas) if f0 in c.meas[j]]
@@ -819,7 +819,7 @@ class RunLines(_Report):
 
 def _steady_families(rows: list[dict], f_r: float, tol: float, k_max: int, orders: tuple[float, ...]) -> None:
     """At steady speed: the significant fixed lines spaced by multiples of f_r are one
-    family; its carrier (rig.detect.carrier) keeps ``role`` None, the others become
+    family; its carrier (rig.diagnostics.detect.carrier) keeps ``role`` None, the others become
     ``sideband k of f`` of it; two families whose lines are shifted by m·f_r + n·f_v
     (n ≠ 0: a whirl and its sum with a speed-locked order) are both marked ``sum with``."""
     sig = [r for r in rows if r["significant"] and not r["given"]]
