@@ -118,7 +118,7 @@ class Subscriber:
 
 def rig_source(sets: list[str], profile, *, rig_id: str = "bench", settle_s: float = 0.2):
     from rig.config import load_config
-    from rig.source import RigSource
+    from rig.source.simulated import RigSource
 
     cfg = load_config(None, sets)
     return RigSource(cfg, profile, rig_id=rig_id, start_ns=0, settle_s=settle_s,
@@ -219,7 +219,7 @@ def _topics(rid: str) -> list[tuple[str, str]]:
 def _latency_ours(ep: str, seconds: float, rpm: float | None, ramp=(1000.0, 7000.0)) -> dict:
     """``rig run``'s loop (rig.live.run_live without status/meta): prime, t = 0, pace, put."""
     from rig import bus
-    from rig.live import Pacer
+    from rig.source.pacing import Pacer
     from sim.simulate import Profile
 
     prof = Profile.constant(rpm, seconds) if rpm else Profile.ramp(*ramp, seconds)

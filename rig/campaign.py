@@ -85,7 +85,7 @@ from rig import scoring
 from rig.atomic import write_atomic
 from rig.config import check_speeds, is_loopback, read_toml
 from rig.detectors import RunData, code_file, resolve, run_detector
-from rig.scenario import parse_scenario, source_for
+from rig.source.scenario import parse_scenario, source_for
 
 SPEC_VERSION = 1
 _DISTS = ("uniform", "loguniform", "normal", "choice")

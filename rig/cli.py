@@ -266,7 +266,7 @@ def _simulate(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError("--fs: an MCAP run uses sim.fs and daq.sample_rate; set those with --set")
     if args.scenario is not None:
         _readable(args.scenario, "--scenario")
-        return importlib.import_module("rig.scenario").simulate_command(
+        return importlib.import_module("rig.commands").simulate_scenario(
             cfg, args.scenario, out=out, rpm=args.rpm, ramp=ramp, duration=args.duration, fs=args.fs,
             rig_id=cfg["rig"]["id"])
     commands = importlib.import_module("rig.commands")
@@ -284,7 +284,7 @@ def _run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--speed-factor must be in 0.01..100 (got {args.speed_factor})")
     cfg["run"]["realtime"] = cfg["run"]["realtime"] or args.realtime
     if cfg["run"]["realtime"]:        # refused before anything starts, not after the recorder has
-        from rig.live import realtime_scheduling
+        from rig.source.pacing import realtime_scheduling
 
         if why := realtime_scheduling(probe=True):
             raise UsageError(f"{'--realtime' if args.realtime else 'run.realtime'}: {why}")
@@ -296,7 +296,7 @@ def _run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
             raise UsageError(f"--record must end in .mcap (got '{args.record}')")
         _readable(args.zenoh_config, "--zenoh-config")
         ramp = _speeds(cfg, args.rpm, args.ramp)
-        return importlib.import_module("rig.scenario").run_command(
+        return importlib.import_module("rig.commands").run_scenario(
             cfg, args.scenario, rpm=args.rpm, ramp=ramp,
             duration=args.duration, rig_id=cfg["rig"]["id"], speed_factor=args.speed_factor,
             record=record, zenoh_config=args.zenoh_config, view=args.view)

@@ -98,7 +98,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     """Offline run as fast as possible: NPZ with the keys of docs/design.md, or the MCAP file
     the live rig's recorder would write."""
     from rig.config import check_sample_rate
-    from rig.source import compile_kernels
+    from rig.source.simulated import compile_kernels
     from sim.simulate import Profile, Simulator
 
     out = Path(out)
@@ -152,3 +152,81 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
                 print(f"{s:10s} peak |y| {np.max(np.abs(res.y[key] - res.y[key].mean())) * 1e6:8.2f} µm")
     print(f"wrote {quoted(out)}")
     return 0
+
+
+def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp=None, duration=None,
+                     fs=None, rig_id: str = "virtual") -> int:
+    """``rig simulate --scenario F``: the scenario's run to MCAP (sensors, DAQ, truth with
+    fault labels) or NPZ (the physics with the faults; the scenario as JSON in ``scenario``)."""
+    from rig.config import check_sample_rate
+    from rig.source.scenario import describe, load_scenario, profile_for
+    from rig.source.simulated import compile_kernels
+
+    sc = load_scenario(scenario_path)
+    rig = sc.rig_config(cfg)
+    profile = profile_for(sc, rig, rpm, ramp, duration)
+    print(describe(sc))
+    rig = dict(rig)
+    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
+    settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
+    if Path(out).suffix.lower() == ".mcap":
+        from rig.nodes import simulate_to_mcap
+
+        show = _progress("simulate")
+        r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
+                             progress=lambda f: show(f, settle + f * duration_s),
+                             fault_seed=int(rig["daq"]["seed"]), scenario=sc.to_dict())
+        show(1.0, settle + duration_s)
+        print(run_line(duration_s, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
+        print(f"wrote {quoted(out)}: {r['messages']} messages in {r['blocks']} blocks")
+        return 0
+    from sim.faults import FaultSchedule
+    from sim.simulate import Simulator
+
+    if sc.sensor_faults:
+        print("(sensor faults act in the DAQ: not in an NPZ of the physics; write .mcap for them)")
+    sim = Simulator(rig)
+    sched = FaultSchedule(sim, sc.physics_faults) if sc.physics_faults else None
+    fs_used = float(fs or rig["sim"]["fs"])
+    check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
+    compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
+    block = max(1, int(round(float(rig["run"]["block_s"]) * fs_used)))
+    show = _progress("simulate")
+    show(0.0, 0.0)
+    t0 = time.perf_counter()
+    parts = []
+    for p in sim.stream(profile, block=block, fs=fs_used, settle=settle, faults=sched):
+        parts.append(p)
+        done = float(p.t[-1] - profile.t[0])
+        show(done / duration_s, settle + done)
+    wall_s = time.perf_counter() - t0
+    res = parts[0]
+    data = {"t": np.concatenate([p.t for p in parts]), "rpm": np.concatenate([p.rpm for p in parts])}
+    for k in res.y:
+        data[k] = np.concatenate([p.y[k] for p in parts])
+        data[k + "_vel"] = np.concatenate([p.v[k] for p in parts])
+    data["bearing3_contact"] = np.concatenate([p.contact for p in parts])
+    fb = np.concatenate([p.bearing_force for p in parts])
+    data["bearing3_force_y"], data["bearing3_force_z"] = fb[:, 0], fb[:, 1]
+    data["fs"] = np.array(fs_used)
+    data["scenario"] = np.array(json.dumps(sc.to_dict()))
+    np.savez(out, **data)
+    print(run_line(duration_s, settle, fs_used, wall_s, contact=float(np.mean(data["bearing3_contact"]))))
+    print(f"wrote {quoted(out)}")
+    return 0
+
+
+def run_scenario(cfg: dict, scenario_path: str, *, rpm=None, ramp=None, duration=None, rig_id: str,
+                speed_factor: float, record, zenoh_config, view: bool = False) -> int:
+    """``rig run --scenario F``: the live rig running the scenario."""
+    from rig import nodes
+    from rig.source.scenario import describe, load_scenario, profile_for
+
+    sc = load_scenario(scenario_path)
+    rig = sc.rig_config(cfg)
+    profile = profile_for(sc, rig, rpm, ramp, duration)
+    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
+    print(describe(sc))
+    return nodes.run(rig, profile=profile, rig_id=rig_id, speed_factor=speed_factor, record=record,
+                     zenoh_config=zenoh_config, faults=sc.faults, fault_seed=int(rig["daq"]["seed"]),
+                     scenario=sc.to_dict(), view=view)

@@ -1,6 +1,6 @@
 """The processes of the rig: ``rig run`` (live rig), ``rig record`` (recorder node) and the
 MCAP output of ``rig simulate``. Signals, subprocesses and printing live here; the loops
-are ``rig.live.run_live`` and ``replay.recorder.record``."""
+are ``rig.source.pacing.run_live`` and ``replay.recorder.record``."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from sim.simulate import Profile
 from rig import bus
 from rig.bus import wire
 from rig.commands import quoted
-from rig.source import RigSource, compile_kernels
+from rig.source.simulated import RigSource, compile_kernels
 
 
 def default_profile(cfg: dict) -> Profile:
@@ -77,7 +77,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
     """The live rig; with ``record`` a recorder process, started once the model is built
     and the rig id is the rig's on the bus (``bus.Claim``), stopped last; with ``view`` a
     ``rig view`` (where it shows is its own default) that ends with the rig.
-    ``faults``/``fault_seed``/``scenario``: a scenario's (rig.scenario), for RigSource."""
+    ``faults``/``fault_seed``/``scenario``: a scenario's (rig.source.scenario), for RigSource."""
     session = bus.node_session(cfg, zenoh_config)
     claim = bus.Claim(session, rig_id)        # checked once the model is built: the wait overlaps it
     viewer = recorder = None
@@ -101,7 +101,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
                 cmd += ["--zenoh-config", zenoh_config]
             recorder = subprocess.Popen(cmd)
         if cfg["run"]["realtime"]:   # after the monitors are spawned (they stay normal); every thread, zenoh's too
-            from rig.live import RT_PRIORITY, realtime_scheduling
+            from rig.source.pacing import RT_PRIORITY, realtime_scheduling
 
             if why := realtime_scheduling():
                 raise ValueError(f"run.realtime: {why}")
@@ -122,7 +122,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
                f"({', '.join(f'{o:.1f}' for o in summary.outages)} s), up to {summary.at_risk_blocks} before"
                if summary.outages else "")
         if summary.dropped_blocks:
-            from rig.live import HOLD_S
+            from rig.source.pacing import HOLD_S
 
             cut += f"; {summary.dropped_blocks} blocks dropped (the link took nothing for {HOLD_S:g} s)"
         print(f"rig: {summary.blocks} blocks, {summary.sim_s:.1f} s simulated in {summary.wall_s:.1f} s wall;"
@@ -148,7 +148,7 @@ def exit_code(reason: str) -> int:
 
 
 def _run_live(source, session, speed_factor, stop, wait, lease_s):
-    from rig.live import run_live
+    from rig.source.pacing import run_live
 
     tty = sys.stderr.isatty()
     return run_live(source, session, speed_factor=speed_factor, stop=stop, lease_s=lease_s,
@@ -243,7 +243,7 @@ def _trigger_key(triggers, enabled: bool):
 def simulate_to_mcap(cfg: dict, profile: Profile, out: Path, *, rig_id: str, progress=None,
                      faults=(), fault_seed: int = 0, scenario: dict | None = None) -> dict:
     """``rig simulate --out F.mcap``: the live rig's messages straight into a file (with a
-    scenario's faults, rig.scenario)."""
+    scenario's faults, rig.source.scenario)."""
     from replay.writer import LogWriter
 
     source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),

@@ -14,7 +14,7 @@ def test_outer_race_defect_lines_in_the_envelope_spectrum():
     3000 rpm, zero clearance. The envelope spectrum (1–5 kHz band) of the support3 pickups
     shows the outer-race pass BPFO = 5.73 f_r ≈ 30 dB above its level in the healthy rig
     (which has a weak BPFO of its own: the rollers' varying compliance)."""
-    from rig.scenario import parse_scenario, source_for
+    from rig.source.scenario import parse_scenario, source_for
 
     cfg = load_config()
     bpfo = 0.5 * 14 * (1 - 0.011 / 0.0605) * 50.0

@@ -248,7 +248,7 @@ def _write_mcap(path, record, *, model=None, block=1024):
 
 
 def test_mcap_shows_the_models_frame_mode_beside_the_finding(tmp_path, record, capsys):
-    """Our MCAP's meta may carry the rig model's frame mode (rig.source: `rig modal`'s
+    """Our MCAP's meta may carry the rig model's frame mode (rig.source.simulated: `rig modal`'s
     stator mode): `rig diagnose` shows it beside the run's f_M, and finds the same f_M
     without it."""
     with_model = _write_mcap(tmp_path / "m.mcap", record, model={"frame_mode_hz": 337.6})

@@ -5,7 +5,7 @@ import time
 import pytest
 
 from loopback import until
-from rig.live import Pacer
+from rig.source.pacing import Pacer
 
 
 class FakeClock:
@@ -120,7 +120,7 @@ class FakeSource:
 
     def blocks(self):
         from rig.bus import wire
-        from rig.source import Block
+        from rig.source.simulated import Block
         for k in range(1, 6):
             end_ns = self.start_ns + round(k * self.block_s * 1e9)     # the block's last sample ends
             yield Block([wire.Outgoing("rig/t/sensor/x", "rig.v1.SampleBlock", str(end_ns).encode(),
@@ -131,7 +131,8 @@ def test_live_blocks_go_out_when_their_data_time_says_they_end(monkeypatch):
     """The data clock (start_ns) and the pacer's clock start together: a block is published
     at the end of its last sample by its own time stamps, not later by the time it took to
     declare the meta queryable, the liveliness token and the status publisher."""
-    from rig import bus, live
+    from rig import bus
+    from rig.source import pacing as live
 
     clock = FakeTime()
     monkeypatch.setattr(live, "time", clock)
@@ -150,7 +151,7 @@ def test_live_blocks_go_out_when_their_data_time_says_they_end(monkeypatch):
 
 def test_blocks_come_out_in_order_computed_at_most_depth_ahead():
     from rig import bus
-    from rig.live import Ahead
+    from rig.source.pacing import Ahead
 
     made, asked = [], [0]                     # blocks made, each with how many gets had begun
 
@@ -182,7 +183,7 @@ def test_blocks_come_out_in_order_computed_at_most_depth_ahead():
 
 def test_an_error_of_the_computing_thread_is_raised_by_the_get_of_its_block():
     from rig import bus
-    from rig.live import Ahead
+    from rig.source.pacing import Ahead
 
     def blocks():
         yield 1
@@ -201,7 +202,7 @@ def test_an_error_of_the_computing_thread_is_raised_by_the_get_of_its_block():
 
 def test_a_stop_ends_the_computing_thread_even_with_the_queue_full():
     from rig import bus
-    from rig.live import Ahead
+    from rig.source.pacing import Ahead
 
     made = []
 
@@ -240,7 +241,7 @@ class TimedSource(FakeSource):
 
     def blocks(self):
         from rig.bus import wire
-        from rig.source import Block
+        from rig.source.simulated import Block
         for k in range(1, self.n + 1):
             time.sleep(self.slow.get(k, 0.0))
             if k == self.fail_at:
@@ -253,7 +254,8 @@ class TimedSource(FakeSource):
 
 
 def _run_timed(source, ahead_blocks, stop=None):
-    from rig import bus, live
+    from rig import bus
+    from rig.source import pacing as live
 
     session = SlowSession(WallTime())
     summary = live.run_live(source, session, stop=stop or bus.StopFlag(), ahead_blocks=ahead_blocks)
@@ -294,7 +296,7 @@ def test_the_link_ledger_counts_what_a_cut_and_a_stalled_link_may_have_lost():
     """Blocks every 0.04 s; the router goes at 1.0 s and is back at 1.4 s. Blocks handed in
     the ``keep_s`` before the cut are at risk, those published while cut off are lost; then
     the sender refuses two blocks (dropped) and takes them again."""
-    from rig.live import LinkLedger
+    from rig.source.pacing import LinkLedger
 
     led = LinkLedger(lease_s=0.2, hold_s=2.0)
     lines = []

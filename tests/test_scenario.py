@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 from rig import wire_pb2 as pb
 from rig.cli import main
 from rig.config import load_config
-from rig.scenario import load_scenario, parse_scenario
+from rig.source.scenario import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARY = sorted((ROOT / "examples" / "scenarios").glob("*.toml"))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rig.config import load_config
-from rig.scenario import parse_scenario, source_for
+from rig.source.scenario import parse_scenario, source_for
 from sensors.daq import CHANNELS, Daq
 from sensors.faults import (Dropout, KeyphasorMiss, NoiseBurst, ProbeSaturation, SensorFaultRuntime,
                             sensor_fault_from_dict)

@@ -245,7 +245,7 @@ def test_realtime_rig_runs_its_threads_under_sched_rr_and_its_recorder_normally(
     limit): decided here, by trying, and the skip says what refused it."""
     import os
 
-    from rig.live import realtime_scheduling
+    from rig.source.pacing import realtime_scheduling
 
     if why := realtime_scheduling(probe=True):
         if os.geteuid() == 0:                     # root refused: the container withholds it

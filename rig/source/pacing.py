@@ -43,7 +43,7 @@ from rig import bus
 from rig.bus import wire
 
 if TYPE_CHECKING:
-    from rig.source import Block, RigSource
+    from rig.source.simulated import Block, RigSource
 
 # Blocks computed and not yet published: the one due next and 4 ready behind it, 160 ms of
 # slack. A block takes ~6 ms to compute (p99 20 ms, max 37 ms at 4000–4600 rpm, alone on a

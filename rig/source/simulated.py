@@ -4,7 +4,7 @@ No sockets and no clock here: ``RigSource`` yields the messages of each block as
 it can compute them. ``rig run`` paces and publishes them; ``rig simulate --out F.mcap``
 writes them straight to a file, so both produce the same bytes.
 
-Faults (a scenario's, rig.scenario): the physics faults go to the simulator as a per-block
+Faults (a scenario's, rig.source.scenario): the physics faults go to the simulator as a per-block
 schedule (sim.faults), the sensor faults act around the DAQ (sensors.faults: a lost block
 is not sent, its sequence number skipped); every block's ``truth`` message carries their
 labels. ``cfg`` must already hold the built-in faults (``sim.faults.apply_to_config``).

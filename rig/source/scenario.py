@@ -41,7 +41,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,7 +51,7 @@ from sensors.faults import SENSOR_FAULTS, SensorFault, sensor_fault_from_dict
 from sim.faults import FAULTS, Fault, apply_to_config, fault_from_dict
 from sim.simulate import Profile
 
-from rig.config import apply_sets, check_sample_rate, check_speeds, read_toml
+from rig.config import apply_sets, check_speeds, read_toml
 
 NOISE_KEYS = (("sensors", "probe", "noise_density"), ("sensors", "pickup", "noise_density"),
               ("daq", "probe_noise_floor"), ("daq", "pickup_noise_floor"), ("sensors", "speed", "noise_rpm"))
@@ -285,7 +284,7 @@ def _toml_value(v) -> str:
 def source_for(cfg: dict, scenario: Scenario, *, rig_id: str, start_ns: int = 0, simulator=None,
                profile: Profile | None = None):
     """The RigSource of ``scenario`` on the rig ``cfg`` (as loaded, before the scenario)."""
-    from rig.source import RigSource
+    from rig.source.simulated import RigSource
 
     rig = scenario.rig_config(cfg)
     return RigSource(rig, profile or scenario.speed_profile(rig), rig_id=rig_id, start_ns=start_ns,
@@ -299,7 +298,9 @@ def describe(scenario: Scenario) -> str:
     return f"scenario '{scenario.name}': " + ("; ".join(parts) if parts else "no faults")
 
 
-def _profile_override(scenario: Scenario, rig: dict, rpm, ramp, duration) -> Profile:
+def profile_for(scenario: Scenario, rig: dict, rpm, ramp, duration) -> Profile:
+    """The run's speed profile: the command line's ``--rpm``/``--ramp`` (with ``--duration``),
+    else the scenario's own, cut to ``--duration`` when given."""
     if rpm is not None or ramp is not None:
         if duration is None:
             raise ValueError("input: --duration is needed with --rpm or --ramp")
@@ -307,79 +308,3 @@ def _profile_override(scenario: Scenario, rig: dict, rpm, ramp, duration) -> Pro
     prof = scenario.speed_profile(rig)
     check_speeds(rig, prof.rpm, f"scenario '{scenario.source}': profile.rpm")
     return with_duration(prof, duration) if duration is not None else prof
-
-
-def simulate_command(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp=None, duration=None,
-                     fs=None, rig_id: str = "virtual") -> int:
-    """``rig simulate --scenario F``: the scenario's run to MCAP (sensors, DAQ, truth with
-    fault labels) or NPZ (the physics with the faults; the scenario as JSON in ``scenario``)."""
-    from rig.commands import _progress, quoted, run_line, say
-    from rig.source import compile_kernels
-
-    sc = load_scenario(scenario_path)
-    rig = sc.rig_config(cfg)
-    profile = _profile_override(sc, rig, rpm, ramp, duration)
-    print(describe(sc))
-    rig = dict(rig)
-    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
-    settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
-    if Path(out).suffix.lower() == ".mcap":
-        from rig.nodes import simulate_to_mcap
-
-        show = _progress("simulate")
-        r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
-                             progress=lambda f: show(f, settle + f * duration_s),
-                             fault_seed=int(rig["daq"]["seed"]), scenario=sc.to_dict())
-        show(1.0, settle + duration_s)
-        print(run_line(duration_s, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
-        print(f"wrote {quoted(out)}: {r['messages']} messages in {r['blocks']} blocks")
-        return 0
-    from sim.faults import FaultSchedule
-    from sim.simulate import Simulator
-
-    if sc.sensor_faults:
-        print("(sensor faults act in the DAQ: not in an NPZ of the physics; write .mcap for them)")
-    sim = Simulator(rig)
-    sched = FaultSchedule(sim, sc.physics_faults) if sc.physics_faults else None
-    fs_used = float(fs or rig["sim"]["fs"])
-    check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
-    compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
-    block = max(1, int(round(float(rig["run"]["block_s"]) * fs_used)))
-    show = _progress("simulate")
-    show(0.0, 0.0)
-    t0 = time.perf_counter()
-    parts = []
-    for p in sim.stream(profile, block=block, fs=fs_used, settle=settle, faults=sched):
-        parts.append(p)
-        done = float(p.t[-1] - profile.t[0])
-        show(done / duration_s, settle + done)
-    wall_s = time.perf_counter() - t0
-    res = parts[0]
-    data = {"t": np.concatenate([p.t for p in parts]), "rpm": np.concatenate([p.rpm for p in parts])}
-    for k in res.y:
-        data[k] = np.concatenate([p.y[k] for p in parts])
-        data[k + "_vel"] = np.concatenate([p.v[k] for p in parts])
-    data["bearing3_contact"] = np.concatenate([p.contact for p in parts])
-    fb = np.concatenate([p.bearing_force for p in parts])
-    data["bearing3_force_y"], data["bearing3_force_z"] = fb[:, 0], fb[:, 1]
-    data["fs"] = np.array(fs_used)
-    data["scenario"] = np.array(json.dumps(sc.to_dict()))
-    np.savez(out, **data)
-    print(run_line(duration_s, settle, fs_used, wall_s, contact=float(np.mean(data["bearing3_contact"]))))
-    print(f"wrote {quoted(out)}")
-    return 0
-
-
-def run_command(cfg: dict, scenario_path: str, *, rpm=None, ramp=None, duration=None, rig_id: str,
-                speed_factor: float, record, zenoh_config, view: bool = False) -> int:
-    """``rig run --scenario F``: the live rig running the scenario."""
-    from rig import nodes
-
-    sc = load_scenario(scenario_path)
-    rig = sc.rig_config(cfg)
-    profile = _profile_override(sc, rig, rpm, ramp, duration)
-    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
-    print(describe(sc))
-    return nodes.run(rig, profile=profile, rig_id=rig_id, speed_factor=speed_factor, record=record,
-                     zenoh_config=zenoh_config, faults=sc.faults, fault_seed=int(rig["daq"]["seed"]),
-                     scenario=sc.to_dict(), view=view)
