@@ -504,7 +504,7 @@ def _campaign(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError("--tls-ca-file, --tls-cert and --tls-key go together")
     for path, flag in zip(tls_files, ("--tls-ca-file", "--tls-cert", "--tls-key")):
         _readable(path, flag)
-    return importlib.import_module("rig.campaign").command(
+    return importlib.import_module("rig.campaign.runners").command(
         cfg, args.spec, out=args.out, workers=args.workers, backend=args.backend, scheduler=args.scheduler,
         allow_code_outside=args.allow_code_outside_spec, tls=tls_files if all(tls_files) else None)
 

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from rig.campaign import load_spec, run_campaign, tasks
+from rig.campaign.spec import load_spec, tasks
+from rig.campaign.runners import run_campaign
 from rig.cli import main
 from rig.config import load_config
 
@@ -94,7 +95,7 @@ def test_campaign_runs_scores_and_resumes(spec_file, tmp_path):
     assert s["n_pos"] == 2 and s["n_neg"] == 2
     # the documented rule, applied here to the runs' own records: a faulty run scores its best
     # detection within 2 % of the truth's frequency (after onset), a healthy run its best
-    from rig import scoring
+    from rig.campaign import scoring
 
     recs = [json.loads(p.read_text()) for p in runs]
     def run_score(r):

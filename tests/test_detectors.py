@@ -1,4 +1,4 @@
-"""Built-in detectors (rig.detectors) on runs measured through the sensors and the DAQ."""
+"""Built-in detectors (rig.campaign.detectors) on runs measured through the sensors and the DAQ."""
 
 from pathlib import Path
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rig.config import load_config
-from rig.detectors import RunData, envelope, fm_sideband, order_2x
+from rig.campaign.detectors import RunData, envelope, fm_sideband, order_2x
 
 
 def test_outer_race_defect_lines_in_the_envelope_spectrum():
@@ -67,7 +67,7 @@ def test_order_2x_reads_the_ratio():
 
 
 def test_resolve_names_and_checks():
-    from rig.detectors import BUILTIN, Detection, resolve, run_detector
+    from rig.campaign.detectors import BUILTIN, Detection, resolve, run_detector
 
     assert resolve("fm_sideband") is BUILTIN["fm_sideband"]
     fn = resolve("crest_factor.py:crest_factor", base=Path(__file__).parents[1]
@@ -82,12 +82,25 @@ def test_resolve_names_and_checks():
     assert run_detector(lambda data, k=1: [Detection(1.0, k)], None, {"k": 2})[0].score == 2
 
 
+def test_specs_that_name_rig_detectors_keep_working():
+    """Users' specs say ``use = "rig.detectors:fm_sideband"`` and their detector files
+    ``from rig.detectors import Detection``: the old name resolves to the same objects."""
+    import rig.detectors as old
+    from rig.campaign import detectors as new
+    from rig.campaign.detectors import resolve
+
+    assert resolve("rig.detectors:fm_sideband") is new.fm_sideband
+    assert resolve("rig.detectors:vector_1x_change") is new.vector_1x_change
+    assert old.Detection is new.Detection and old.RunData is new.RunData
+    assert set(new.BUILTIN) <= set(dir(old))
+
+
 def test_fm_margin_without_a_line_does_not_score_a_skirt_of_2x():
     """Speed-locked content only (a strong 1X and an off-bin 2X over a weak noise floor): no
     line clears the threshold, and the fallback's stand-in for f_M must not be a bin in the
     skirt of 2X just outside its locked zone (that scored healthy runs +25–42 dB)."""
     from rig.diagnostics.detect import DetectParams
-    from rig.detectors import fm_margin
+    from rig.campaign.detectors import fm_margin
 
     fs, n, f_r = 25600.0, 25600, 95.7075          # 1 s window; 2X = 191.4 Hz, 0.4 bin off
     t = np.arange(n) / fs

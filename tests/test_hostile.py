@@ -592,7 +592,7 @@ def test_a_detector_file_outside_the_specs_folder_is_not_run_without_the_flag(tm
         assert not marker.exists(), "the file ran"
     # beside the spec: it runs, and says which file
     (spec_dir / "mine.py").write_text("def f(data):\n    return []\n")
-    from rig.campaign import load_spec
+    from rig.campaign.spec import load_spec
 
     said = []
     load_spec(_spec(spec_dir, "mine.py:f"), log=said.append)
@@ -604,7 +604,7 @@ def test_a_detector_file_outside_the_specs_folder_is_not_run_without_the_flag(tm
 
 
 def test_a_module_detector_outside_this_package_needs_the_flag(tmp_path):
-    from rig.campaign import load_spec
+    from rig.campaign.spec import load_spec
 
     with pytest.raises(ValueError, match="outside the spec's folder"):
         load_spec(_spec(tmp_path, "json:loads"))
@@ -660,7 +660,7 @@ def test_an_endpoint_beyond_loopback_only_from_the_command_line_and_said(tmp_pat
 # ---------------------------------------------------------------- 5. paths and files
 
 def test_class_names_cannot_leave_out(tmp_path):
-    from rig.campaign import load_spec, tasks
+    from rig.campaign.spec import load_spec, tasks
     from rig.config import load_config
 
     spec = _spec(tmp_path, "fm_sideband").read_text().replace('name = "healthy"', 'name = "../../escape"')
@@ -699,7 +699,7 @@ def test_the_snapshot_memory_is_bounded_by_bytes():
 
 
 def test_temporary_files_are_made_exclusively_beside_their_target(tmp_path):
-    from rig.campaign import _write_json
+    from rig.campaign.report import _write_json
 
     target = tmp_path / "scores.json"
     planted = tmp_path / "scores.json.tmp"            # where a predictable name would have gone
@@ -714,7 +714,7 @@ def test_temporary_files_are_made_exclusively_beside_their_target(tmp_path):
 def test_the_local_dask_cluster_listens_on_loopback_over_tls(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     pytest.importorskip("cryptography")
-    from rig import campaign
+    from rig.campaign import runners, spec as campaign_spec
     from rig.config import load_config
 
     seen = {}
@@ -727,8 +727,8 @@ def test_the_local_dask_cluster_listens_on_loopback_over_tls(tmp_path, monkeypat
         return c
 
     monkeypatch.setattr(distributed, "LocalCluster", cluster)
-    spec = campaign.load_spec(_spec(tmp_path, "fm_sideband"))
-    doc = campaign.run_campaign(spec, load_config(), tmp_path / "o", workers=1, backend="dask", log=lambda m: None)
+    spec = campaign_spec.load_spec(_spec(tmp_path, "fm_sideband"))
+    doc = runners.run_campaign(spec, load_config(), tmp_path / "o", workers=1, backend="dask", log=lambda m: None)
     assert seen["host"] == "127.0.0.1" and seen["security"] is True
     assert seen["address"].startswith("tls://127.0.0.1:") and doc["runs"] == 1
 

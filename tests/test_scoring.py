@@ -1,4 +1,4 @@
-"""rig.scoring and the campaign's scoring of runs: a perfect detector scores 1.0, a random one
+"""rig.campaign.scoring and the campaign's scoring of runs: a perfect detector scores 1.0, a random one
 about 0.5, one that detects the fault at the wrong line scores as a miss, and P_D at a
 false-alarm rate, delays and frequency errors are what they say."""
 
@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from rig import scoring
-from rig.campaign import ClassSpec, DetectorSpec, CampaignSpec, score
+from rig.campaign import scoring
+from rig.campaign.spec import ClassSpec, DetectorSpec, CampaignSpec
+from rig.campaign.scoring import score
 
 
 def test_perfect_and_random_detectors():

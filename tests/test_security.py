@@ -414,8 +414,8 @@ LOADERS = {"exec_module", "import_module", "run_path", "run_module", "spec_from_
            "LoadLibrary", "CDLL", "PyDLL", "dlopen"}
 BUILTIN_LOADERS = {"eval", "exec", "compile", "__import__", "execfile"}
 # the one sanctioned place: a campaign spec's detector, which the spec names as code
-# (rig.detectors.resolve; rig campaign runs it from the spec's folder tree only, and says so)
-SANCTIONED = {("rig/detectors.py", n) for n in ("import_module", "spec_from_loader", "module_from_spec",
+# (rig.campaign.detectors.resolve; rig campaign runs it from the spec's folder tree only, and says so)
+SANCTIONED = {("rig/campaign/detectors.py", n) for n in ("import_module", "spec_from_loader", "module_from_spec",
                                                 "exec_module", "SourceLoader")}
 
 
@@ -496,9 +496,9 @@ def test_nothing_from_files_or_the_bus_is_executed():
 
 
 def test_code_is_loaded_in_the_sanctioned_place_and_the_scan_sees_every_way():
-    sanctioned = _code_loading("rig/detectors.py", (ROOT / "rig" / "detectors.py").read_text())
+    sanctioned = _code_loading("rig/campaign/detectors.py", (ROOT / "rig" / "campaign" / "detectors.py").read_text())
     assert sanctioned == []
-    assert "exec_module" in (ROOT / "rig" / "detectors.py").read_text()     # the place is still there
+    assert "exec_module" in (ROOT / "rig" / "campaign" / "detectors.py").read_text()     # the place is still there
     bad = ["importlib.import_module(name)", "spec.loader.exec_module(mod)", "__import__(name)",
            "runpy.run_path(p)", "importlib.util.spec_from_file_location('m', p)", "compile(src, p, 'exec')",
            "exec(code)", "eval(text)", "class L(importlib.abc.SourceLoader): pass", "ctypes.CDLL(p)",

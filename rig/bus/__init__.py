@@ -7,6 +7,6 @@ up a paced caller. This package's names are those of ``session``, ``liveliness``
 ``sender``, so that ``from rig import bus`` reads ``bus.open_session``, ``bus.Claim``.
 """
 
-from rig.bus.session import BusError, DEFAULT_ENDPOINT, INBOX_BYTES, Inbox, KEEP_ALIVE, LEASE_MS, MAX_MESSAGE_BYTES, RECONNECT_RETRY, REJOIN_S, answer, data_publisher, encoding, key_filter, lease_s, listen, listens_beyond_loopback, load_zenoh_config, node_session, open_session, put, query, query_all, schema_of, serve, serve_later, wait_for_subscribers
 from rig.bus.liveliness import CLAIM_WAIT_S, Claim, RouterLinks, Uplink, token, watch_liveliness
 from rig.bus.sender import GIL_SWITCH_S, Sender, StopFlag, quick_gil_handoff
+from rig.bus.session import BusError, DEFAULT_ENDPOINT, INBOX_BYTES, Inbox, KEEP_ALIVE, LEASE_MS, MAX_MESSAGE_BYTES, RECONNECT_RETRY, REJOIN_S, answer, data_publisher, encoding, key_filter, lease_s, listen, listens_beyond_loopback, load_zenoh_config, node_session, open_session, put, query, query_all, schema_of, serve, serve_later, wait_for_subscribers

@@ -587,7 +587,7 @@ def analyse_window(x, fs: float, f_r, *, angle_rad=None, params: DetectParams = 
     ``snr_f_m_db``, ``sidebands`` [{k, freq_hz, amplitude, ratio_to_1x, snr_db,
     on_locked_line}], ``detected`` (f_M and a k = ±1 sideband over their thresholds),
     ``threshold_db``, ``threshold_sideband_db``. A run's f_M is decided over all its
-    windows instead (rig.diagnostics.lines); this is the one-window detector (rig.detectors).
+    windows instead (rig.diagnostics.lines); this is the one-window detector (rig.campaign.detectors).
     """
     return _analyse(_Frame(x, fs, f_r, angle_rad, params), params)
 

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rig.diagnostics import detect
-from rig.bus import wire
 from rig import wire_pb2 as pb
+from rig.bus import wire
+from rig.diagnostics import detect
 from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.dsp import shaft_angle
 from rig.diagnostics.lines import RunLines, SteadyAverage

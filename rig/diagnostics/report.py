@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.analysis import bearing_orders, crb_defect_orders, diagnose_arrays, speed_and_angle
+from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.loaders import load_channels
 
 

@@ -47,11 +47,10 @@ from typing import Any
 
 import numpy as np
 
+from rig.config import apply_sets, check_speeds, read_toml
 from sensors.faults import SENSOR_FAULTS, SensorFault, sensor_fault_from_dict
 from sim.faults import FAULTS, Fault, apply_to_config, fault_from_dict
 from sim.simulate import Profile
-
-from rig.config import apply_sets, check_speeds, read_toml
 
 NOISE_KEYS = (("sensors", "probe", "noise_density"), ("sensors", "pickup", "noise_density"),
               ("daq", "probe_noise_floor"), ("daq", "pickup_noise_floor"), ("sensors", "speed", "noise_rpm"))

@@ -26,14 +26,13 @@ from importlib import metadata as importlib_metadata
 
 import numpy as np
 
+from rig import wire_pb2 as pb
+from rig.bus import wire
+from rig.config import ConfigError, check_sample_rate
 from sensors.daq import CHANNELS, Daq, to_engineering
 from sensors.faults import SensorFault, SensorFaultRuntime
 from sim.faults import Fault, FaultSchedule
 from sim.simulate import Profile, Simulator
-
-from rig.bus import wire
-from rig import wire_pb2 as pb
-from rig.config import ConfigError, check_sample_rate
 
 
 @dataclass

@@ -11,7 +11,7 @@ bearing, a rattling journal. Use it in a campaign spec as
 
 import numpy as np
 
-from rig.detectors import Detection
+from rig.campaign.detectors import Detection
 
 
 def crest_factor(data, channels=("support3_v", "support3_h"), window_s=None):
