@@ -12,7 +12,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from rig.viewer import screenshot
+from rig.viewer.sink import screenshot
 
 ROOT = Path(__file__).resolve().parents[1]
 

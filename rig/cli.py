@@ -415,11 +415,13 @@ def _view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     _listen(cfg, args)
     if paths is None:
         _lower_priority(args.nice)
-    viewer = importlib.import_module("rig.viewer")
+    from rig.viewer.run import run_view
+    from rig.viewer.state import ViewOptions
+
     mode = "spawn" if args.spawn else "web" if args.web else "save" if save is not None else None
-    opt = viewer.ViewOptions(fmax_hz=args.fmax, map_channel=args.map_channel,
+    opt = ViewOptions(fmax_hz=args.fmax, map_channel=args.map_channel,
                              campbell_file=Path(args.campbell) if args.campbell else None)
-    return viewer.run_view(cfg, from_paths=paths, mode=mode, save=save, bind=args.bind, port=args.port,
+    return run_view(cfg, from_paths=paths, mode=mode, save=save, bind=args.bind, port=args.port,
                            web_port=args.web_port, memory_limit=args.memory_limit, opt=opt,
                            duration_s=args.duration, exit_when_finished=args.exit_when_finished,
                            zenoh_config=args.zenoh_config)

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.simulate import Profile
-
 from rig import bus
 from rig.bus import wire
+from rig.bus.stop import exit_code, stop_on_signals
 from rig.commands import quoted
 from rig.source.simulated import RigSource, compile_kernels
+from sim.simulate import Profile
 
 
 def default_profile(cfg: dict) -> Profile:
@@ -36,24 +36,6 @@ def cut(profile: Profile, duration_s: float | None) -> Profile:
     keep = profile.t < duration_s
     t = np.concatenate([profile.t[keep], [duration_s]])
     return Profile(t, np.interp(t, profile.t, profile.rpm))
-
-
-@contextlib.contextmanager
-def stop_on_signals():
-    """A StopFlag set by SIGINT/SIGTERM (the loops finish cleanly and files are closed)."""
-    stop = bus.StopFlag()
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def handler(signum, _frame):
-        stop.set(f"{signal.Signals(signum).name}")
-
-    for s in old:
-        signal.signal(s, handler)
-    try:
-        yield stop
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def _status_printer():
@@ -139,12 +121,6 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
     if record is not None:
         print(f"recorded {quoted(Path(record).resolve())}")
     return exit_code(summary.reason)
-
-
-def exit_code(reason: str) -> int:
-    """A node's exit code from why it stopped: 130 after Ctrl-C (SIGINT), as a shell reports
-    an interrupted command (so that ``rig run ... && rig diagnose ...`` stops there), else 0."""
-    return 130 if reason == "SIGINT" else 0
 
 
 def _run_live(source, session, speed_factor, stop, wait, lease_s):

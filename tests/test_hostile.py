@@ -388,20 +388,20 @@ def _good_block_items(rig: str = "v", n: int = 6) -> list:
 @given(st.lists(BUS_MESSAGE, min_size=1, max_size=25))
 def test_the_viewer_survives_any_valid_message_and_counts_what_it_cannot_use(tmp_path_factory, drawn):
     rr = pytest.importorskip("rerun")
-    from rig import viewer
+    from rig.viewer import app, state
     from rig.config import load_config
 
-    v = viewer.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v",
-                         options=viewer.ViewOptions(nperseg=256, analysis_s=0.01, view_s=0.01), live=False,
+    v = app.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v",
+                         options=state.ViewOptions(nperseg=256, analysis_s=0.01, view_s=0.01), live=False,
                          snapshots=False)
-    v._ensure_model = lambda: False                   # no linear model: not what this is about
+    v.model.ensure = lambda: False                   # no linear model: not what this is about
     items = _good_block_items() + _bus_items(drawn) + _good_block_items()[2:]
     for key, schema, data in items:
         v.ingest(key, schema, data, START)
         v.set_meta({"profile": {"rpm": [json.loads("1e400")]}, "start_ns": [1], "config": 3})
     s = v.finish()
     assert s["messages"] + s["refused"] >= len(items)
-    assert len(v.ch) <= viewer.MAX_CHANNELS and all(c.ring.cap <= viewer.MAX_RING for c in v.ch.values())
+    assert len(v.state.ch) <= state.MAX_CHANNELS and all(c.ring.cap <= state.MAX_RING for c in v.state.ch.values())
 
 
 @pytest.mark.parametrize("report", [
@@ -409,7 +409,7 @@ def test_the_viewer_survives_any_valid_message_and_counts_what_it_cannot_use(tmp
     {"lines": 5}, {"lines": [{"freq_hz": [1]}]}, {"alerts": {"a": 1}}, {"channel": ["x"]}, {"t_ns": 2**70},
     "deep"])
 def test_a_diag_report_of_the_wrong_shape_is_a_value_error_naming_it(report):
-    from rig.viewer_data import parse_diag
+    from rig.viewer.data import parse_diag
 
     data = b"[" * 50_000 + b"]" * 50_000 if report == "deep" else json.dumps(report).encode()
     try:
@@ -423,16 +423,16 @@ def test_a_diag_report_of_the_wrong_shape_is_a_value_error_naming_it(report):
 
 def test_viewer_per_key_state_is_bounded_against_a_flood_of_channel_names():
     rr = pytest.importorskip("rerun")
-    from rig import viewer
+    from rig.viewer import app, state
     from rig.config import load_config
 
-    v = viewer.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v", live=False, snapshots=False)
+    v = app.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v", live=False, snapshots=False)
     for i in range(200):
         v.ingest(f"rig/v/sensor/x{i}", "rig.v1.SampleBlock", block(START, ch=f"x{i}", fs=1e7, n=16), START)
         v.ingest(f"rig/v/diag/x{i}", None, json.dumps({"channel": f"x{i}", "f_m_hz": 300.0}).encode(), START)
-    assert len(v.ch) == viewer.MAX_CHANNELS and len(v.diag) == viewer.MAX_CHANNELS
-    assert sum(c.ring.cap for c in v.ch.values()) * 8 <= viewer.MAX_CHANNELS * viewer.MAX_RING * 8
-    assert v.counts["refused"] == 200 - viewer.MAX_CHANNELS
+    assert len(v.state.ch) == state.MAX_CHANNELS and len(v.state.diag) == state.MAX_CHANNELS
+    assert sum(c.ring.cap for c in v.state.ch.values()) * 8 <= state.MAX_CHANNELS * state.MAX_RING * 8
+    assert v.state.counts["refused"] == 200 - state.MAX_CHANNELS
 
 
 @FEW

@@ -21,7 +21,9 @@ import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from loopback import plain_listening_peer  # noqa: E402
-from rig import viewer
+from rig.viewer import app, blueprint as bp, run, state
+from rig.viewer import sink as vsink
+import rerun as rr
 from rig.bus import wire  # noqa: E402
 from rig.config import load_config  # noqa: E402
 
@@ -63,7 +65,7 @@ PROMISED = (
     | {f"/timeseries/{c.rpartition('_')[0]}/{c}/{m}" for c in wire.CHANNELS for m in ("min", "max")}
     | {f"/spectrum/{c}/{m}" for c in wire.CHANNELS for m in ("amplitude", "orders")}
     | {f"/timebase/{c.rpartition('_')[0]}/{c}" for c in wire.CHANNELS}
-    | {f"/orbit/{s}/{m}" for s in viewer.STATIONS for m in ("raw", "1x", "keyphasor")}
+    | {f"/orbit/{s}/{m}" for s in state.STATIONS for m in ("raw", "1x", "keyphasor")}
     | {f"/bode/{g}/{c}/{m}" for g, cs in (("displacement", wire.CHANNELS[:4]), ("velocity", wire.CHANNELS[4:]))
        for c in cs for m in ("amplitude", "phase")})
 
@@ -76,9 +78,9 @@ def log(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     # the `rig modal --json` layout, on a coarse grid to keep the test short
     from sim.model import build_model
-    from rig import viewer_data as vd
+    from rig.viewer import model as vm
 
-    doc = vd.campbell_doc(build_model(load_config(None, [])), [0.0, 3250.0, 6500.0], with_critical=False)
+    doc = vm.campbell_doc(build_model(load_config(None, [])), [0.0, 3250.0, 6500.0], with_critical=False)
     doc["critical_speeds_rpm"] = [3405.0, 5230.0]
     camp = d / "modal.json"
     camp.write_text(json.dumps(doc))
@@ -98,13 +100,13 @@ def test_view_from_a_log_verifies_and_holds_what_the_layout_shows(from_log):
     rrd, err = from_log
     assert "x real time" in err and "0 blocks missing, 0 undecodable" in err
     assert "write_footer" not in err              # the file gets its footer at the end: no warning
-    v = subprocess.run([viewer.rerun_executable(), "rrd", "verify", str(rrd)], env=ENV, capture_output=True,
+    v = subprocess.run([vsink.rerun_executable(), "rrd", "verify", str(rrd)], env=ENV, capture_output=True,
                        text=True, timeout=120)
     assert v.returncode == 0, v.stdout + v.stderr
     got = _entities(rrd)
     assert PROMISED <= got, sorted(PROMISED - got)
     # every view of the blueprint has data under its origin (f_M markers need reports: below)
-    for origin in _origins(viewer.blueprint()):
+    for origin in _origins(bp.blueprint()):
         assert any(e == origin or e.startswith(origin + "/") for e in got), origin
     r = RrdReader(rrd)
     assert len(r.recordings()) == 1 and r.blueprints(), "the layout travels with the recording"
@@ -126,10 +128,10 @@ def test_diag_reports_place_markers_and_alerts_and_bad_ones_are_counted(log, tmp
     from replay.reader import iter_messages, read_meta
 
     _, mcap, camp = log
-    opt = viewer.ViewOptions(campbell_file=camp)
+    opt = state.ViewOptions(campbell_file=camp)
     rrd = tmp_path / "diag.rrd"
-    sink = viewer.open_sink("save", opt=opt, save=rrd)
-    v = viewer.RigViewer(sink.rec, load_config(None, []), options=opt, live=False, snapshots=False)
+    sink = vsink.open_sink("save", opt=opt, save=rrd)
+    v = app.RigViewer(sink.rec, load_config(None, []), options=opt, live=False, snapshots=False)
     meta = read_meta(mcap)
     v.set_meta(meta)
     t_report = meta["start_ns"] + 2_000_000_000
@@ -161,17 +163,17 @@ def test_a_saved_recording_streams_without_its_chunk_manifest_and_gets_it_at_the
     live session): the stream ends without a footer, and ``Sink.close`` adds it."""
     from rerun_bindings import check_for_rrd_footer
 
-    opt = viewer.ViewOptions()
+    opt = state.ViewOptions()
     for optimize in (False, True):
         if not optimize:
-            monkeypatch.setattr(viewer, "optimize_rrd", lambda path: False)
+            monkeypatch.setattr(vsink, "optimize_rrd", lambda path: False)
         else:
             monkeypatch.undo()
         rrd = tmp_path / f"o{int(optimize)}.rrd"
-        sink = viewer.open_sink("save", opt=opt, save=rrd)
+        sink = vsink.open_sink("save", opt=opt, save=rrd)
         for i in range(50):
-            sink.rec.set_time(viewer.TIMELINE, duration=i * 0.01)
-            sink.rec.log("timeseries/x", viewer.rr.Scalars(float(i)))
+            sink.rec.set_time(state.TIMELINE, duration=i * 0.01)
+            sink.rec.log("timeseries/x", rr.Scalars(float(i)))
         sink.close()
         assert check_for_rrd_footer(str(rrd)) is optimize
     assert "/timeseries/x" in _entities(rrd)
@@ -180,17 +182,17 @@ def test_a_saved_recording_streams_without_its_chunk_manifest_and_gets_it_at_the
 def test_the_campbell_diagram_is_computed_in_a_child_process_and_cached(log, tmp_path, monkeypatch):
     _, mcap, _ = log
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    opt = viewer.ViewOptions(campbell_speeds=2)
-    for run in (1, 2):
-        sink = viewer.open_sink("save", opt=opt, save=tmp_path / f"c{run}.rrd")
+    opt = state.ViewOptions(campbell_speeds=2)
+    for k in (1, 2):
+        sink = vsink.open_sink("save", opt=opt, save=tmp_path / f"c{k}.rrd")
         t0 = time.perf_counter()
-        s = viewer.view_log([mcap], load_config(None, []), sink, opt=opt)
+        s = run.view_log([mcap], load_config(None, []), sink, opt=opt)
         sink.close()
         assert s["blocks"] > 0
         cached = list((tmp_path / "cache" / "virtual-rotor-rig").glob("campbell-*.json"))
         assert len(list((tmp_path / "cache" / "virtual-rotor-rig").glob("ods-*.npz"))) == 1
         assert len(cached) == 1
-        assert "/campbell/model/forward" in _entities(tmp_path / f"c{run}.rrd")
+        assert "/campbell/model/forward" in _entities(tmp_path / f"c{k}.rrd")
     doc = json.loads(cached[0].read_text())
     assert doc["campbell"]["speeds_rpm"] == [0.0, 6500.0] and doc["stator_mode_hz"] == pytest.approx(337.6, rel=0.01)
 
@@ -254,10 +256,10 @@ def _listening_addresses(port: int) -> set[str]:
 @pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
 def test_the_web_viewer_is_served_on_loopback_only_with_analytics_off(monkeypatch):
     monkeypatch.delenv("RERUN_ANALYTICS", raising=False)
-    assert viewer.viewer_env({})["RERUN_ANALYTICS"] == "0" == viewer.viewer_env({"RERUN_ANALYTICS": ""})["RERUN_ANALYTICS"]
-    assert viewer.viewer_env({"RERUN_ANALYTICS": "1"})["RERUN_ANALYTICS"] == "1"     # the user's choice
+    assert vsink.viewer_env({})["RERUN_ANALYTICS"] == "0" == vsink.viewer_env({"RERUN_ANALYTICS": ""})["RERUN_ANALYTICS"]
+    assert vsink.viewer_env({"RERUN_ANALYTICS": "1"})["RERUN_ANALYTICS"] == "1"     # the user's choice
     grpc, web = _free_port(), _free_port()
-    sink = viewer.open_sink("web", opt=viewer.ViewOptions(), port=grpc, web_port=web)
+    sink = vsink.open_sink("web", opt=state.ViewOptions(), port=grpc, web_port=web)
     try:
         assert sink.where.startswith(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}")
         for p in (grpc, web):
@@ -271,14 +273,14 @@ def test_the_web_viewer_is_served_on_loopback_only_with_analytics_off(monkeypatc
 
 
 def test_where_it_shows_by_default():
-    assert viewer.default_mode(False, {"DISPLAY": ":0"}, "linux") == "spawn"
-    assert viewer.default_mode(True, {}, "linux") == "save"
-    assert viewer.default_mode(False, {}, "linux") == "web"
-    assert viewer.default_mode(True, {}, "darwin") == "spawn"
+    assert vsink.default_mode(False, {"DISPLAY": ":0"}, "linux") == "spawn"
+    assert vsink.default_mode(True, {}, "linux") == "save"
+    assert vsink.default_mode(False, {}, "linux") == "web"
+    assert vsink.default_mode(True, {}, "darwin") == "spawn"
 
 
 def test_ring_returns_windows_ending_at_a_time_and_restarts_after_a_gap():
-    r = viewer._Ring(1000, 100.0)
+    r = state._Ring(1000, 100.0)
     for k in range(30):
         assert r.append(np.arange(k * 100, (k + 1) * 100, dtype=float), k * 1.0)
     x, t0 = r.last(50, 29.5)
@@ -305,7 +307,7 @@ def test_bad_view_arguments_are_one_line_errors(args, msg, tmp_path):
 @pytest.mark.skipif(shutil.which("Xvfb") is None, reason="needs xvfb and mesa-vulkan-drivers (.ci/run installs them)")
 def test_the_viewer_renders_a_screenshot(from_log, tmp_path):
     rrd, _ = from_log
-    png = viewer.screenshot(rrd, tmp_path / "viewer.png", size="1400x900")
+    png = vsink.screenshot(rrd, tmp_path / "viewer.png", size="1400x900")
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
@@ -318,10 +320,10 @@ def test_joining_a_run_midway_and_a_lost_block_keep_one_frequency_axis(log, tmp_
     from replay.reader import iter_messages
 
     _, mcap, camp = log
-    opt = viewer.ViewOptions(campbell_file=camp)
+    opt = state.ViewOptions(campbell_file=camp)
     rrd = tmp_path / "late.rrd"
-    sink = viewer.open_sink("save", opt=opt, save=rrd)
-    v = viewer.RigViewer(sink.rec, load_config(None, []), options=opt, live=False, snapshots=False)
+    sink = vsink.open_sink("save", opt=opt, save=rrd)
+    v = app.RigViewer(sink.rec, load_config(None, []), options=opt, live=False, snapshots=False)
     msgs = list(iter_messages(mcap))
     t_first = msgs[0][3]
     for i, (topic, schema, data, t) in enumerate(msgs):

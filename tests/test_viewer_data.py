@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from rig import viewer_data as vd
-from rig.viewer_axes import Axes2D, nice_limit, nice_ticks
+from rig.viewer import data as vd
+from rig.viewer import model as vm
+from rig.viewer.axes import Axes2D, nice_limit, nice_ticks
 
 FS = 25600.0
 
@@ -142,14 +143,14 @@ def test_linear_model_shape_matches_the_unbalance_response_and_fits_measurements
     from sim.model import build_model
 
     model = build_model(load_config(None, []))
-    Q = vd.unbalance_shape(model, 3000.0)
+    Q = vm.unbalance_shape(model, 3000.0)
     _, semi = modal.unbalance_response(model, [3000.0], stations=("disk1",))
     iy, iz = model.stations["disk1"]
     assert 0.5 * (abs(Q[iy] + 1j * Q[iz]) + abs(Q[iy] - 1j * Q[iz])) == pytest.approx(semi["disk1"][0])
     alpha = 0.7 * np.exp(0.4j)
-    assert vd.fit_shape(Q[[iy, iz]], alpha * Q[[iy, iz]]) == pytest.approx(alpha)
-    assert vd.fit_shape(Q[[iy, iz]], [np.nan, np.nan]) == 1.0
-    lines = vd.node_lines(model)
+    assert vm.fit_shape(Q[[iy, iz]], alpha * Q[[iy, iz]]) == pytest.approx(alpha)
+    assert vm.fit_shape(Q[[iy, iz]], [np.nan, np.nan]) == 1.0
+    lines = vm.node_lines(model)
     assert np.all(np.diff(lines["rotor"][0]) > 0) and lines["casing"][1].shape[1] == 2
 
 
@@ -158,7 +159,7 @@ def test_critical_speeds_interpolated_on_the_campbell_grid():
     freqs = [[40.0, 60.0], [41, 59], [42, 58], [43, 57], [44, 56]]
     whirl = [["B", "F"]] * 5
     # forward line 60 − 0.001·rpm crosses rpm/60 at 60/(1/60 + 0.001) = 3396 rpm
-    assert vd.critical_from_campbell(speeds, freqs, whirl) == pytest.approx([3396.2], abs=0.5)
+    assert vm.critical_from_campbell(speeds, freqs, whirl) == pytest.approx([3396.2], abs=0.5)
 
 
 def test_diag_reports_json_and_protobuf_and_bad_bytes():

@@ -1,4 +1,4 @@
-"""Putting without being held up: the sender thread, the GIL hand-off, the stop flag."""
+"""Putting without being held up: the sender thread and the GIL hand-off."""
 
 from __future__ import annotations
 
@@ -95,21 +95,3 @@ def quick_gil_handoff(interval_s: float = GIL_SWITCH_S) -> Callable[[], None]:
     before = sys.getswitchinterval()
     sys.setswitchinterval(min(before, interval_s))
     return lambda: sys.setswitchinterval(before)
-
-
-class StopFlag:
-    """Set from a signal handler or another thread; waited on by loops."""
-
-    def __init__(self):
-        self._ev = threading.Event()
-        self.reason = ""
-
-    def set(self, reason: str = "") -> None:
-        self.reason = self.reason or reason
-        self._ev.set()
-
-    def is_set(self) -> bool:
-        return self._ev.is_set()
-
-    def wait(self, timeout_s: float) -> bool:
-        return self._ev.wait(timeout_s)

@@ -94,3 +94,11 @@ class Axes2D:
         return {"x": np.array([self.u0 + 0.5 * self.w, self.v0 + self.h + 58.0], np.float32),
                 "y": np.array([self.u0 - 0.02 * self.w, self.v0 - 0.04 * self.h], np.float32),
                 "title": np.array([self.u0 + 0.5 * self.w, self.v0 - 0.04 * self.h], np.float32)}
+
+
+# canvases of the 2D plots (canvas units)
+ORBIT_AX = dict(w=600.0, h=600.0)
+WIDE_AX = dict(w=1000.0, h=560.0)
+BODE_AMP = dict(w=1000.0, h=300.0)
+BODE_PHASE = dict(v0=400.0, w=1000.0, h=240.0)
+TIMEBASE_AX = dict(w=1000.0, h=380.0)

@@ -3,8 +3,8 @@
 Envelope decimation (min/max per bucket, carried across blocks), amplitude spectra scaled
 to peak amplitude, the 1X vector by order tracking on the keyphasor, orbits, velocity →
 displacement, spectral peaks, the rpm–frequency map, the linear model's 1X operating
-deflection shape, and the tolerant reading of diagnostic reports. No rerun, no sockets:
-``rig/viewer.py`` calls these and logs what they return.
+and the tolerant reading of diagnostic reports. No rerun, no sockets: the viewer's
+panels call these and log what they return.
 
 Conventions (API 670 / Bently practice): amplitudes are peak (a 2 V sine reads 2 V); a 1X
 vector X is the complex amplitude of x(t) = Re(X e^{iθ(t)}), θ the shaft angle counted from
@@ -14,10 +14,7 @@ is −arg X, in [0, 360).
 
 from __future__ import annotations
 
-import contextlib
-import json
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -264,102 +261,6 @@ class RpmMap:
         return colormap(v[::-1])
 
 
-# ---------------------------------------------------------------- linear model: Campbell, ODS
-
-RPM = 2 * np.pi / 60.0
-
-
-def campbell_doc(model, speeds_rpm: Sequence[float], *, fmax_hz: float = 450.0,
-                 with_critical: bool = True) -> dict:
-    """What ``rig modal --json`` writes: Campbell diagram (frequencies and whirl per speed),
-    critical speeds and the 3# Frame local mode, for a built ``sim.model.Model``."""
-    from sim import modal as md
-
-    speeds = np.asarray(speeds_rpm, float)
-    camp = md.campbell(model, speeds, fmax_hz=fmax_hz)
-    return {
-        "critical_speeds_rpm": md.critical_speeds(model, max_rpm=float(speeds[-1])) if with_critical else [],
-        "stator_mode_hz": md.stator_mode(model, 0.0),
-        "campbell": {"speeds_rpm": speeds.tolist(), "frequencies_hz": camp.frequencies_hz,
-                     "whirl": camp.whirl},
-    }
-
-
-def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
-              campbell_speeds_rpm: Sequence[float] | None = None, fmax_hz: float = 450.0,
-              campbell_path: str | None = None) -> None:
-    """The linear-model work of the viewer, for a child process (its dense solves would hold
-    a viewer's GIL and, multi-threaded, fight the rig for the cores): first the 1X shape of
-    every DOF on the ``ods_speeds_rpm`` grid (``.npz``: ``speeds_rpm``, ``Q``), then, when a
-    path is given, the ``campbell_doc`` as JSON with critical speeds interpolated on the
-    grid. Each file is written atomically as soon as it is ready."""
-    import io
-    import os
-    from pathlib import Path
-
-    from sim.model import build_model
-
-    from rig.atomic import write_atomic
-
-    with contextlib.suppress(OSError, AttributeError):
-        os.nice(10)
-    model = build_model(cfg)
-
-    def atomic(path: str, write) -> None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-        buf = io.BytesIO()
-        write(buf)
-        write_atomic(path, buf.getvalue())
-
-    speeds = np.asarray(ods_speeds_rpm, float)
-    Q = np.array([unbalance_shape(model, s) for s in speeds])
-    atomic(ods_path, lambda f: np.savez(f, speeds_rpm=speeds, Q=Q))
-    if campbell_path is None:
-        return
-    doc = campbell_doc(model, campbell_speeds_rpm, fmax_hz=fmax_hz, with_critical=False)
-    c = doc["campbell"]
-    doc["critical_speeds_rpm"] = critical_from_campbell(c["speeds_rpm"], c["frequencies_hz"], c["whirl"])
-    doc["critical_speeds_note"] = "interpolated on the Campbell grid"
-    atomic(campbell_path, lambda f: f.write(json.dumps(doc).encode()))
-
-
-def unbalance_shape(model, speed_rpm: float) -> np.ndarray:
-    """Complex 1X response (m) of every DOF of the linear model (CRB linearised) to the
-    configured unbalance at speed Ω: [K − Ω²M + iΩ(C + ΩG)] Q = U Ω² e^{iφ} (1, −i)."""
-    W = speed_rpm * RPM
-    F = np.zeros(model.ndof, complex)
-    for iy, iz, U, ph in model.unbalance:
-        F[iy] += U * W ** 2 * np.exp(1j * ph)
-        F[iz] += -1j * U * W ** 2 * np.exp(1j * ph)
-    Z = model.K_crb_linear - W ** 2 * model.M + 1j * W * (model.C + W * model.G)
-    return np.linalg.solve(Z, F)
-
-
-def fit_shape(model_at: np.ndarray, measured: np.ndarray) -> complex:
-    """Complex factor α minimising |α·model − measured| over the finite measured values
-    (least squares); 1 when nothing is measured."""
-    m = np.asarray(model_at, complex)
-    y = np.asarray(measured, complex)
-    ok = np.isfinite(y) & np.isfinite(m)
-    den = np.sum(np.abs(m[ok]) ** 2)
-    return complex(np.sum(np.conj(m[ok]) * y[ok]) / den) if ok.any() and den > 0 else 1.0 + 0j
-
-
-def node_lines(model) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Axial positions (m) and (y, z) DOF indices of the rotor nodes and of the casing
-    nodes, each sorted along x: {"rotor": (x, idx[n, 2]), "casing": (x, idx[n, 2])}."""
-    out = {}
-    for name, nodes in (("rotor", model.rotor_nodes),
-                        ("casing", [n for n in model.stator_nodes if n.startswith("casing")])):
-        if not nodes:
-            continue
-        x = np.array([model.node_x[n] for n in nodes])
-        idx = np.array([model.dofs[n][:2] for n in nodes])
-        o = np.argsort(x)
-        out[name] = (x[o], idx[o])
-    return out
-
-
 # ---------------------------------------------------------------- diagnostic reports
 
 MAX_ITEMS = 64            # lines or alerts one report may carry into the viewer
@@ -481,21 +382,3 @@ def parse_meta(meta) -> dict:
             "rpm_top": float(max(rpm)) if ok else None,
             "software": _text(soft.get("version", "?")) if isinstance(soft, dict) else "?",
             "config": meta.get("config") if isinstance(meta.get("config"), dict) else None}
-
-
-def critical_from_campbell(speeds_rpm: Sequence[float], frequencies_hz: Sequence[Sequence[float]],
-                           whirl: Sequence[Sequence[str]]) -> list[float]:
-    """Speeds (rpm) where the k-th forward-whirl line crosses 1X, interpolated linearly on
-    the Campbell grid (``sim.modal.critical_speeds`` refines them on fresh eigensolutions)."""
-    s = np.asarray(speeds_rpm, float)
-    fwd = [[f for f, w in zip(fs, ws) if w == "F"] for fs, ws in zip(frequencies_hz, whirl)]
-    if not fwd or len(s) < 2:
-        return []
-    out = []
-    for k in range(min(len(f) for f in fwd)):
-        h = np.array([fwd[i][k] for i in range(len(s))]) - s / 60.0
-        idx = np.nonzero(np.sign(h[:-1]) != np.sign(h[1:]))[0]
-        if len(idx):
-            i = idx[0]
-            out.append(float(s[i] - h[i] * (s[i + 1] - s[i]) / (h[i + 1] - h[i])))
-    return sorted(out)
