@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from replay.reader import Log, grid_problem, load_log
+from rig.errors import InputError
 
 FORMATS = ("npz", "csv")
 
@@ -51,18 +52,18 @@ class Grid:
 def to_grid(log: Log) -> Grid:
     """The log's channels placed on one grid (they must share a sample rate)."""
     if not log.channels:
-        raise ValueError("input: the log holds no sample blocks to export")
+        raise InputError("the log holds no sample blocks to export")
     rates = {c.fs_hz for c in log.channels.values()}
     if len(rates) > 1:
         by = ", ".join(f"{c.name} {c.fs_hz:g} Hz" for c in log.channels.values())
-        raise ValueError(f"input: the channels have different sample rates ({by}); "
+        raise InputError(f"the channels have different sample rates ({by}); "
                          f"export them separately with --channels")
     fs = rates.pop()
     t0 = min(c.t0_s for c in log.channels.values())
     k0 = {name: int(round((c.t0_s - t0) * fs)) for name, c in log.channels.items()}
     n = max(k0[name] + len(c.values) for name, c in log.channels.items())
     if why := grid_problem(n, max(len(c.values) for c in log.channels.values()), fs):
-        raise ValueError(f"input: the channels do not overlap in time: on one grid {why}")
+        raise InputError(f"the channels do not overlap in time: on one grid {why}")
     values = {}
     for name, c in log.channels.items():
         a = np.full(n, np.nan)
@@ -77,7 +78,7 @@ def to_grid(log: Log) -> Grid:
 def write_npz(grid: Grid, out: Path) -> None:
     reserved = {"fs", "rpm", "keyphasor", "start_ns", "units", "time"} & set(grid.values)
     if reserved:
-        raise ValueError(f"input: channel names clash with the NPZ layout: {', '.join(sorted(reserved))}")
+        raise InputError(f"channel names clash with the NPZ layout: {', '.join(sorted(reserved))}")
     np.savez(out, fs=np.float64(grid.fs_hz), rpm=grid.rpm, keyphasor=grid.keyphasor_s,
              start_ns=np.int64(grid.start_ns), units=np.str_(json.dumps(grid.units)), **grid.values)
 
@@ -102,7 +103,7 @@ def export(paths: str | Path | Sequence[str | Path], out: str | Path, *, fmt: st
     """Load the log and write it as ``fmt`` ("npz" or "csv"). Returns the grid written
     and one line per damaged input file (what was recovered, what was lost)."""
     if fmt not in FORMATS:
-        raise ValueError(f"input: --to {fmt}: not a format here (npz, csv)")
+        raise InputError(f"--to {fmt}: not a format here (npz, csv)")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")          # the caller says it, from log.damaged
         log = load_log(paths, channels=channels, engineering=engineering)

@@ -41,6 +41,8 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, Header, Metadata, Schema, Statistics
 
+from rig.errors import InputError
+
 MAGIC = b"\x89MCAP0\r\n"
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -157,7 +159,7 @@ def _string(buf, pos: int) -> tuple[str, int]:
 
 
 class McapFile:
-    """One MCAP file, readable however it ended. Raises ``ValueError("input: ...")`` when
+    """One MCAP file, readable however it ended. Raises ``InputError`` when
     the file cannot be opened or is not MCAP at all."""
 
     def __init__(self, path: str | Path):
@@ -165,11 +167,11 @@ class McapFile:
         try:
             f = open(self.path, "rb")
         except OSError as e:
-            raise ValueError(f"input: cannot read '{self.path}': {e.strerror}") from None
+            raise InputError(f"cannot read '{self.path}': {e.strerror}") from None
         size = self.path.stat().st_size
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             f.close()
-            raise ValueError(f"input: '{self.path}' is not an MCAP file (no MCAP magic at its start)")
+            raise InputError(f"'{self.path}' is not an MCAP file (no MCAP magic at its start)")
         self._f = f                  # chunk bodies are read with os.pread: the GIL is released
         self._buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)   # record headers
         self.report = FileReport(self.path, size)

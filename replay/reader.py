@@ -28,25 +28,25 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.bus import wire
-from rig import wire_pb2 as pb
-
 from replay.mcapfile import FileReport, LogMessage, McapFile
+from rig import wire_pb2 as pb
+from rig.bus import wire
+from rig.errors import InputError
 
 
 class LogFiles:
     """The files of one log, ordered by their first log time.
 
-    Raises ``ValueError("input: ...")`` for a missing file or one that is not MCAP;
+    Raises ``InputError`` for a missing file or one that is not MCAP;
     ``check()`` raises for a corrupt one. Truncated files are read up to the damage.
     """
 
     def __init__(self, paths: str | Path | Sequence[str | Path]):
         paths = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
         if not paths:
-            raise ValueError("input: no log file given")
+            raise InputError("no log file given")
         if len({p.resolve() for p in paths}) != len(paths):
-            raise ValueError("input: the same file is given twice")
+            raise InputError("the same file is given twice")
         files = [McapFile(p) for p in paths]
         inf = float("inf")
         self.files = sorted(files, key=lambda f: (inf if f.start_ns is None else f.start_ns))
@@ -103,13 +103,13 @@ class LogFiles:
         return {}
 
     def check(self) -> list[str]:
-        """Raise ``ValueError("input: ...")`` for a corrupt file; return one warning line per
+        """Raise ``InputError`` for a corrupt file; return one warning line per
         damaged (truncated or unfinished) file. Call after the messages were read for the
         count of recovered messages, or before for the structure alone."""
         for r in self.reports:
             if r.corrupt:
                 d = next(d for d in r.damage if d.kind == "corrupt")
-                raise ValueError(f"input: '{r.path}' is corrupt at byte {d.offset} ({d.reason}); "
+                raise InputError(f"'{r.path}' is corrupt at byte {d.offset} ({d.reason}); "
                                  f"'rig recover' writes what can be read to a new file")
         return [r.describe() for r in self.reports if r.damage or not r.finished]
 
@@ -286,7 +286,7 @@ class _Track:
                     for i, n, k in self.placed:
                         wire.counts_to_units(self.values[i:i + n], self.cals[k], name)
             except ValueError as e:
-                raise ValueError(f"input: {e}") from None
+                raise InputError(f"{e}") from None
         seqs = sorted(set(self.seqs))
         missing = int(sum(b - a - 1 for a, b in zip(seqs, seqs[1:])))
         first_ns = self.origin + int(round((self.lo - self.shift) / self.fs * 1e9))
@@ -324,7 +324,7 @@ def _load(lf: LogFiles, channels: Sequence[str] | None, engineering: bool) -> Lo
                     tr = tracks[msg.channel] = _Track(msg, span_ns)
                 tr.add(msg)
         except ValueError as e:
-            raise ValueError(f"input: '{f.path}' is corrupt in the record at byte {f.at}: {m.topic} at log time "
+            raise InputError(f"'{f.path}' is corrupt in the record at byte {f.at}: {m.topic} at log time "
                              f"{m.log_ns}: {e}") from None
         if isinstance(msg, pb.Speed):
             speed.append((msg.t_ns, msg.rpm))
@@ -337,7 +337,7 @@ def _load(lf: LogFiles, channels: Sequence[str] | None, engineering: bool) -> Lo
                            "sim_s": msg.sim_ns / 1e9, "lag_s": msg.lag_s, "overruns": msg.overruns,
                            "blocks": msg.blocks, "message": msg.message})
     if want is not None and (missing := want - set(tracks)):
-        raise ValueError(f"input: --channels: not in the log: {', '.join(sorted(missing))}")
+        raise InputError(f"--channels: not in the log: {', '.join(sorted(missing))}")
     if tracks:
         start_ns = min(t.first_ns for t in tracks.values())
     else:

@@ -17,14 +17,15 @@ from mcap.writer import CompressionType, Writer
 
 from replay.mcapfile import FileReport, McapFile
 from replay.writer import PROFILE
+from rig.errors import InputError
 
 
 def recover(src: str | Path, dst: str | Path, *, chunk_bytes: int = 1 << 20) -> FileReport:
     """Write what ``src`` holds to ``dst``; return the report of what was read and lost.
-    ValueError "input: ..." when ``src`` is not MCAP at all or ``dst`` is ``src``."""
+    InputError when ``src`` is not MCAP at all or ``dst`` is ``src``."""
     src, dst = Path(src), Path(dst)
     if dst.exists() and dst.resolve() == src.resolve():
-        raise ValueError(f"input: OUT is IN ('{src}'): write the recovered log to a new file")
+        raise InputError(f"OUT is IN ('{src}'): write the recovered log to a new file")
     with McapFile(src) as f:
         header = f.header
         with open(dst, "wb") as out:

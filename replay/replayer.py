@@ -34,14 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig import bus
-from rig.bus import wire
-from rig import wire_pb2 as pb
-
 from replay.mcapfile import LogMessage
 from replay.player import PlayOptions, Player, control
 from replay.reader import LogFiles
 from replay.recorder import RECEIVED_KEY
+from rig import bus
+from rig import wire_pb2 as pb
+from rig.bus import wire
+from rig.errors import InputError
 
 
 SPIN_S = 0.001      # a message due within this is waited for by polling the clock
@@ -77,13 +77,13 @@ def rig_id(topic: str) -> str | None:
 
 
 def window(log: LogFiles, opts: PlayOptions) -> tuple[Callable[[str], bool] | None, int, int | None]:
-    """(topic filter, first log time, end log time) of the replay; ValueError "input: ..."
+    """(topic filter, first log time, end log time) of the replay; InputError
     when the options do not fit the log."""
     t0_ns = log.start_ns
     if t0_ns is None:
-        raise ValueError(f"input: no messages in {', '.join(str(p) for p in log.paths)}")
+        raise InputError(f"no messages in {', '.join(str(p) for p in log.paths)}")
     if opts.start_s > 0 and opts.start_s >= log.duration_s:
-        raise ValueError(f"input: --start {opts.start_s:g} s is past the end of the log ({log.duration_s:.3f} s)")
+        raise InputError(f"--start {opts.start_s:g} s is past the end of the log ({log.duration_s:.3f} s)")
     keep = bus.key_filter(opts.keys) if opts.keys else None
     start_ns = t0_ns + int(round(opts.start_s * 1e9))
     end_ns = None if opts.end_s is None else t0_ns + int(round(opts.end_s * 1e9))

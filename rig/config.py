@@ -26,6 +26,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from rig.errors import InputError
+
 DEFAULT_CONFIG = Path(__file__).with_name("configs") / "paper_rig.toml"
 
 _ENUMS = {
@@ -89,7 +91,7 @@ _TYPE_NAMES = {float: "a number", int: "an integer", bool: "true or false", str:
                list: "an array", dict: "a table"}
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A bad configuration; the message is one line naming the key or file."""
 
 

@@ -1,6 +1,8 @@
 """Zenoh plumbing on loopback: listen-or-connect, encodings that name the schema, queries,
 liveliness. Each test uses its own port so a running rig on 7447 does not interfere."""
 
+import ast
+import os
 import socket
 import subprocess
 import sys
@@ -11,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-
 from loopback import free_endpoint, listening_session, until
+
 from rig import bus
-from rig.bus import wire
 from rig import wire_pb2 as pb
+from rig.bus import wire
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -350,3 +352,24 @@ def test_quick_gil_handoff_shortens_the_switch_interval_never_lengthens_it_and_r
         restore()
     finally:
         sys.setswitchinterval(before)
+
+
+def test_the_bus_package_names_every_public_name_of_its_modules_and_loads_zenoh_only_when_used():
+    """``bus.open_session`` and the like resolve to their modules' objects; ``rig.bus.wire``
+    (all an offline command needs) does not import zenoh."""
+    import rig.bus as pkg
+    from rig.bus import liveliness, sender, session, stop
+
+    for mod_name, names in pkg._NAMES.items():
+        mod = {"session": session, "liveliness": liveliness, "sender": sender, "stop": stop}[mod_name]
+        tree = ast.parse(Path(mod.__file__).read_text())
+        public = {t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets
+                  if isinstance(t, ast.Name)} | {n.name for n in tree.body
+                                                 if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+        public = {n for n in public if not n.startswith("_")}
+        assert public <= set(names), (mod_name, public - set(names))
+        assert all(getattr(pkg, n) is getattr(mod, n) for n in names)
+    code = "import sys, rig.bus.wire; print('zenoh' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert out.stdout.strip() == "False"

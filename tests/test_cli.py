@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from rig.cli import main
+from rig.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,19 +62,19 @@ def test_argparse_usage_error_exits_2():
 
 @pytest.fixture
 def fake_commands(monkeypatch):
-    """A stand-in for rig.commands recording its calls."""
+    """rig.cli.commands' simulate and modal recording their calls."""
+    from rig.cli import commands
+
     calls = []
-    fake = types.ModuleType("rig.commands")
 
     def simulate(cfg, **kw):
         calls.append(("simulate", cfg, kw))
         if kw["duration"] > 100:
-            raise ValueError("input: duration 1000 s is longer than\nthe limit")
+            raise InputError("duration 1000 s is longer than\nthe limit")
         return 0
 
-    fake.simulate = simulate
-    fake.modal = lambda cfg, **kw: calls.append(("modal", cfg, kw)) or 0
-    monkeypatch.setitem(sys.modules, "rig.commands", fake)
+    monkeypatch.setattr(commands, "simulate", simulate)
+    monkeypatch.setattr(commands, "modal", lambda cfg, **kw: calls.append(("modal", cfg, kw)) or 0)
     return calls
 
 

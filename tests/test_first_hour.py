@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from loopback import free_endpoint, listening_session
+
 from rig.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,13 +24,13 @@ def _one_line(capsys) -> str:
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a command reaches its work (the model, the bus, the plot)."""
-    import rig.commands
-    import rig.nodes
+    import rig.cli.commands
+    import rig.cli.nodes
 
     def work(*a, **kw):
         raise AssertionError("the command started its work before refusing its arguments")
 
-    for mod, name in ((rig.commands, "simulate"), (rig.commands, "modal"), (rig.nodes, "run")):
+    for mod, name in ((rig.cli.commands, "simulate"), (rig.cli.commands, "modal"), (rig.cli.nodes, "run")):
         monkeypatch.setattr(mod, name, work)
 
 
@@ -320,7 +320,7 @@ def test_an_exported_csv_reads_back_at_the_rate_it_was_recorded(tmp_path):
 
 def test_export_offers_only_the_formats_it_writes(capsys):
     from replay.export import FORMATS
-    from rig.cli import EXPORT_FORMATS
+    from rig.cli.parser import EXPORT_FORMATS
 
     assert EXPORT_FORMATS == FORMATS
     with pytest.raises(SystemExit):

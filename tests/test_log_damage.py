@@ -16,6 +16,7 @@ from replay.mcapfile import McapFile
 from replay.reader import LogFiles, load_log
 from replay.writer import LogWriter
 from rig.bus import wire
+from rig.errors import InputError
 
 FS = 25600.0
 START = 1_700_000_000_000_000_000
@@ -142,7 +143,7 @@ def test_not_mcap_is_one_line(tmp_path, content, needle):
         return
     with pytest.raises(ValueError, match=needle) as e:
         McapFile(q)
-    assert str(e.value).startswith("input: ") and "\n" not in str(e.value)
+    assert isinstance(e.value, InputError) and "\n" not in str(e.value)
 
 
 def test_a_corrupt_chunk_is_refused_but_its_neighbours_are_readable(log_file, tmp_path):

@@ -5,8 +5,8 @@ import pytest
 
 from replay.reader import load_log
 from replay.writer import LogWriter
-from rig.bus import wire
 from rig import wire_pb2 as pb
+from rig.bus import wire
 
 FS = 25600.0
 START = 1_700_000_000_000_000_000
@@ -54,7 +54,7 @@ def test_a_lost_block_is_a_nan_gap_not_a_shift(tmp_path):
 
 def test_a_calibration_that_gives_no_finite_value_is_refused_but_a_gap_is_not(tmp_path):
     files, _ = _write(tmp_path / "a.mcap", 4, skip={2}, cal_fields={**CAL, "sensitivity_v_per_unit": 1e-320})
-    with pytest.raises(ValueError, match="input: calibration: channel 'frame3_v'"):
+    with pytest.raises(ValueError, match="calibration: channel 'frame3_v'"):
         load_log(files, channels=["frame3_v"])
     assert np.isnan(load_log(files, engineering=False).channels["frame3_v"].values[2048:3072]).all()
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import zenoh
 
 from rig.config import is_loopback
+from rig.errors import InputError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # zenoh's own default waits 1 s, then 2 s, then every 4 s between attempts: a router back
@@ -55,7 +56,7 @@ MAX_MESSAGE_BYTES = 16 << 20
 INBOX_BYTES = 64 << 20
 
 
-class BusError(ValueError):
+class BusError(InputError):
     """A zenoh configuration or connection problem, one line."""
 
 
@@ -193,13 +194,13 @@ def data_publisher(session: zenoh.Session, key: str, schema: str, *, express: bo
 
 def key_filter(key_expr: str) -> Callable[[str], bool]:
     """A predicate: does the zenoh key expression include this key? (``*`` one chunk,
-    ``**`` any number, as a subscriber would match). ValueError "input: ..." when
+    ``**`` any number, as a subscriber would match). InputError when
     ``key_expr`` is not a key expression."""
     try:
         ke = zenoh.KeyExpr(key_expr)
     except zenoh.ZError as e:
         why = _why(e)
-        raise ValueError(f"input: '{key_expr}' is not a zenoh key expression ({why})") from None
+        raise InputError(f"'{key_expr}' is not a zenoh key expression ({why})") from None
 
     def keep(key: str) -> bool:
         try:

@@ -19,6 +19,7 @@ from rig.campaign.report import _write_json, format_table, write_outputs
 from rig.campaign.scoring import score
 from rig.campaign.spec import SPEC_VERSION, CampaignSpec, Task, load_spec, tasks
 from rig.config import is_loopback
+from rig.errors import InputError, input_message
 from rig.source.scenario import parse_scenario, source_for
 
 
@@ -84,7 +85,7 @@ def execute(task: Task | dict) -> dict:
                    onset_s=min((f["onset_s"] for f in faults), default=None),
                    rpm_mean=60.0 * f_r, duration_s=float(src.duration_s), detections=det)
     except Exception as e:  # noqa: BLE001 - recorded in the run's result
-        out["error"] = f"{type(e).__name__}: {' '.join(str(e).removeprefix('input:').split())}"
+        out["error"] = f"{type(e).__name__}: {input_message(e) or ' '.join(str(e).split())}"
     out["wall_s"] = time.perf_counter() - t_wall
     return out
 
@@ -153,7 +154,7 @@ def _dask(todo: list[Task], workers: int, scheduler: str | None,
     try:
         from distributed import Client, LocalCluster, Security, as_completed
     except ImportError:
-        raise ValueError("input: --backend dask needs the extra: pip install 'virtual-rotor-rig[dask]'") from None
+        raise InputError("--backend dask needs the extra: pip install 'virtual-rotor-rig[dask]'") from None
     cluster = None
     if scheduler:
         security = None
@@ -185,9 +186,9 @@ def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
     """DIR for ``spec``: created, or the same campaign's to resume (refused otherwise)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"input: --out '{out}' is not a directory")
+        raise InputError(f"--out '{out}' is not a directory")
     if not out.parent.is_dir():
-        raise ValueError(f"input: --out: directory does not exist for '{out}'")
+        raise InputError(f"--out: directory does not exist for '{out}'")
     out.mkdir(exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     head = out / "campaign.json"
@@ -197,7 +198,7 @@ def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
     if head.exists():
         old = json.loads(head.read_text())
         if old.get("spec_hash") != spec.hash or old.get("config_hash") != cfg_hash:
-            raise ValueError(f"input: --out '{out}' holds another campaign ({old.get('name')!r}; the spec or "
+            raise InputError(f"--out '{out}' holds another campaign ({old.get('name')!r}; the spec or "
                              f"the rig config changed): use a new directory")
     else:
         _write_json(head, doc)
@@ -252,15 +253,15 @@ def run_campaign(spec: CampaignSpec, cfg: dict, out: Path, *, workers: int = 2, 
 def command(cfg: dict, spec_path: str, *, out: str, workers: int = 2, backend: str = "local",
             scheduler: str | None = None, allow_code_outside: bool = False,
             tls: tuple[str, str, str] | None = None) -> int:
-    """`rig campaign`: bad input raises ValueError('input: ...') (one line, exit 2)."""
+    """`rig campaign`: bad input raises InputError (one line, exit 2)."""
     if backend not in ("local", "dask"):
-        raise ValueError(f"input: --backend must be local or dask (got {backend!r})")
+        raise InputError(f"--backend must be local or dask (got {backend!r})")
     if not 1 <= workers <= 256:
-        raise ValueError(f"input: --workers must be in 1..256 (got {workers})")
+        raise InputError(f"--workers must be in 1..256 (got {workers})")
     if scheduler and backend != "dask":
-        raise ValueError("input: --scheduler needs --backend dask")
+        raise InputError("--scheduler needs --backend dask")
     if tls is not None and not scheduler:
-        raise ValueError("input: --tls-ca-file/--tls-cert/--tls-key are for a --scheduler (a LocalCluster "
+        raise InputError("--tls-ca-file/--tls-cert/--tls-key are for a --scheduler (a LocalCluster "
                          "makes its own)")
     import signal
 

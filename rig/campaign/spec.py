@@ -16,6 +16,7 @@ import numpy as np
 
 from rig.campaign.detectors import code_file, resolve
 from rig.config import check_speeds, read_toml
+from rig.errors import InputError
 from rig.source.scenario import parse_scenario
 
 
@@ -67,14 +68,14 @@ class CampaignSpec:
 
 def load_spec(path: str | Path, *, allow_code_outside: bool = False,
               log: Callable[[str], None] | None = None) -> CampaignSpec:
-    """Read and check a campaign spec; ValueError('input: ...') with one line."""
+    """Read and check a campaign spec; InputError with one line."""
     p = Path(path)
-    doc = read_toml(p, "campaign spec", lambda msg: ValueError(f"input: {msg}"))
+    doc = read_toml(p, "campaign spec", InputError)
     text = p.read_text()
     try:
         return parse_spec(doc, base=p.resolve().parent, text=text, allow_code_outside=allow_code_outside, log=log)
     except ValueError as e:
-        raise ValueError(f"input: campaign '{p}': {e}") from None
+        raise InputError(f"campaign '{p}': {e}") from None
 
 
 def parse_spec(doc: dict, *, base: Path, text: str | None = None, allow_code_outside: bool = False,

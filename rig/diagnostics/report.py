@@ -1,5 +1,5 @@
 """`rig diagnose FILE`: the summary table, the JSON document and the plots of an analysis;
-bad input raises ValueError('input: ...') (one line, exit 2 in rig.cli)."""
+bad input raises InputError (one line, exit 2 in rig.cli)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import numpy as np
 from rig.diagnostics.analysis import bearing_orders, crb_defect_orders, diagnose_arrays, speed_and_angle
 from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.loaders import load_channels
+from rig.errors import InputError
 
 
 def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: float = 1.0,
@@ -19,7 +20,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
             band: str | None = None, locked_orders: str | None = None,
             pfa: float | None = None, f_m_hz: float | None = None) -> int:
     """`rig diagnose`: print the summary table, write JSON and plots. Bad input raises
-    ValueError('input: ...') (one line, exit 2 in rig.cli)."""
+    InputError (one line, exit 2 in rig.cli)."""
     try:
         params = _params(cfg, band, locked_orders, pfa)
         if not (math.isfinite(window_s) and window_s > 0):
@@ -33,7 +34,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
         doc = diagnose_arrays(*data, window_s=window_s, params=params, f_m_hz=f_m_hz,
                               bearings=crb_defect_orders(rig_cfg))
     except ValueError as e:
-        raise ValueError(f"input: {e}") from None
+        raise InputError(f"{e}") from None
     print(format_table(doc))
     if json_path is not None:
         json_path.write_text(json.dumps(_clean(doc), indent=1))

@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from rig.config import apply_sets, check_speeds, read_toml
+from rig.errors import InputError
 from sensors.faults import SENSOR_FAULTS, SensorFault, sensor_fault_from_dict
 from sim.faults import FAULTS, Fault, apply_to_config, fault_from_dict
 from sim.simulate import Profile
@@ -139,13 +140,13 @@ def with_duration(profile: Profile, duration_s: float) -> Profile:
 # ---------------------------------------------------------------- reading
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a scenario file; ValueError('input: ...') naming the file and key."""
+    """Read and check a scenario file; InputError naming the file and key."""
     p = Path(path)
-    doc = read_toml(p, "scenario file", lambda msg: ValueError(f"input: {msg}"))
+    doc = read_toml(p, "scenario file", InputError)
     try:
         return parse_scenario(doc, name=p.stem, source=str(p))
     except ValueError as e:
-        raise ValueError(f"input: scenario '{p}': {e}") from None
+        raise InputError(f"scenario '{p}': {e}") from None
 
 
 def parse_scenario(doc: dict, *, name: str = "scenario", source: str | None = None) -> Scenario:
@@ -302,7 +303,7 @@ def profile_for(scenario: Scenario, rig: dict, rpm, ramp, duration) -> Profile:
     else the scenario's own, cut to ``--duration`` when given."""
     if rpm is not None or ramp is not None:
         if duration is None:
-            raise ValueError("input: --duration is needed with --rpm or --ramp")
+            raise InputError("--duration is needed with --rpm or --ramp")
         return Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
     prof = scenario.speed_profile(rig)
     check_speeds(rig, prof.rpm, f"scenario '{scenario.source}': profile.rpm")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import rerun as rr  # noqa: E402
 
+from rig.errors import InputError
 from rig.viewer.blueprint import blueprint
 from rig.viewer.state import APP_ID, ViewOptions
 
@@ -41,7 +42,7 @@ def rerun_executable() -> str:
         return str(here)
     found = shutil.which("rerun")
     if found is None:
-        raise ValueError("input: the 'rerun' executable was not found (pip install rerun-sdk)")
+        raise InputError("the 'rerun' executable was not found (pip install rerun-sdk)")
     return found
 
 
@@ -79,9 +80,9 @@ def _wait_listening(host: str, port: int, proc: subprocess.Popen, timeout_s: flo
         if _listening(host, port):
             return
         if proc.poll() is not None:
-            raise ValueError(f"input: rerun exited with code {proc.returncode} before listening on {host}:{port}")
+            raise InputError(f"rerun exited with code {proc.returncode} before listening on {host}:{port}")
         time.sleep(0.1)
-    raise ValueError(f"input: rerun did not listen on {host}:{port} within {timeout_s:.0f} s")
+    raise InputError(f"rerun did not listen on {host}:{port} within {timeout_s:.0f} s")
 
 
 def _loopback(bind: str) -> str:
@@ -180,7 +181,7 @@ def screenshot(rrd: Path, png: Path, *, size: str = "1600x1000", timeout_s: floa
 
     xvfb = shutil.which("Xvfb")
     if xvfb is None:
-        raise ValueError("input: Xvfb not found (apt-get install xvfb mesa-vulkan-drivers)")
+        raise InputError("Xvfb not found (apt-get install xvfb mesa-vulkan-drivers)")
     w, h = (int(v) for v in size.split("x"))
     r, wfd = os.pipe()
     # the pointer starts at the centre of the screen: make that lie off the window (drawn at
@@ -193,7 +194,7 @@ def screenshot(rrd: Path, png: Path, *, size: str = "1600x1000", timeout_s: floa
         with os.fdopen(r) as f:
             display = f.readline().strip()
         if not display:
-            raise ValueError("input: Xvfb did not start")
+            raise InputError("Xvfb did not start")
         with tempfile.TemporaryDirectory() as runtime:
             env = viewer_env({**os.environ, "DISPLAY": f":{display}", "XDG_RUNTIME_DIR": runtime})
             env.pop("WAYLAND_DISPLAY", None)

@@ -16,7 +16,8 @@ import numpy as np
 from rig import bus
 from rig.bus import wire
 from rig.bus.stop import exit_code, stop_on_signals
-from rig.commands import quoted
+from rig.cli.commands import quoted
+from rig.errors import InputError
 from rig.source.simulated import RigSource, compile_kernels
 from sim.simulate import Profile
 
@@ -89,7 +90,7 @@ def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
                 raise ValueError(f"run.realtime: {why}")
             print(f"rig: pacing and publishing under SCHED_RR priority {RT_PRIORITY}", file=sys.stderr)
         if recorder is not None and not _wait_token(session, f"rig/{rig_id}/node/recorder", 20.0, recorder):
-            raise ValueError(f"input: the recorder for {quoted(record)} did not come up")
+            raise InputError(f"the recorder for {quoted(record)} did not come up")
         if viewer is not None and not _wait_token(session, f"rig/{rig_id}/node/viewer", 20.0, viewer):
             print("rig: the viewer did not come up; going on without it", file=sys.stderr)
         speeds = " → ".join(f"{v:.0f}" for i, v in enumerate(profile.rpm) if i == 0 or v != profile.rpm[i - 1])
@@ -206,7 +207,7 @@ def _trigger_key(triggers, enabled: bool):
     if not enabled:
         yield False
         return
-    from rig.keyboard import key_presses
+    from rig.cli.keyboard import key_presses
 
     def on_key(ch: str) -> None:
         if ch == "t":
@@ -399,7 +400,7 @@ def replay(cfg: dict, *, files: list[Path], options, zenoh_config: str | None, p
 
 @contextlib.contextmanager
 def _keys(commands):
-    from rig.keyboard import key_presses
+    from rig.cli.keyboard import key_presses
 
     with key_presses(lambda ch: ch in REPLAY_KEYS and commands.put(REPLAY_KEYS[ch])) as interactive:
         yield interactive

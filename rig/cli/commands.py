@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.errors import InputError
+
 
 def quoted(path: str | Path) -> str:
     """A path as a shell would need it typed (quoted when it holds spaces or the like), so
@@ -103,11 +105,11 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
 
     out = Path(out)
     if out.suffix.lower() not in (".npz", ".mcap"):
-        raise ValueError(f"input: --out {out}: expected a .npz or .mcap file")
+        raise InputError(f"--out {out}: expected a .npz or .mcap file")
     profile = Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
     settle = float(cfg["sim"]["settle"])
     if out.suffix.lower() == ".mcap":
-        from rig.nodes import simulate_to_mcap
+        from rig.cli.nodes import simulate_to_mcap
 
         show = _progress("simulate")
         r = simulate_to_mcap(cfg, profile, out, rig_id=rig_id, progress=lambda f: show(f, settle + f * duration))
@@ -170,7 +172,7 @@ def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ram
     rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
     settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
     if Path(out).suffix.lower() == ".mcap":
-        from rig.nodes import simulate_to_mcap
+        from rig.cli.nodes import simulate_to_mcap
 
         show = _progress("simulate")
         r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
@@ -219,7 +221,7 @@ def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ram
 def run_scenario(cfg: dict, scenario_path: str, *, rpm=None, ramp=None, duration=None, rig_id: str,
                 speed_factor: float, record, zenoh_config, view: bool = False) -> int:
     """``rig run --scenario F``: the live rig running the scenario."""
-    from rig import nodes
+    from rig.cli import nodes
     from rig.source.scenario import describe, load_scenario, profile_for
 
     sc = load_scenario(scenario_path)

@@ -7,11 +7,13 @@ import sys
 import time
 from pathlib import Path
 
+from rig.errors import InputError
+
 
 def export(files: list[Path], *, out: Path, fmt: str, channels: list[str] | None, raw: bool) -> int:
     from replay.export import export as export_log
 
-    from rig.commands import quoted
+    from rig.cli.commands import quoted
 
     t0 = time.perf_counter()
     grid, damaged = export_log(files, out, fmt=fmt, channels=channels, engineering=not raw)
@@ -29,7 +31,7 @@ def recover(src: Path, dst: Path) -> int:
     an existing ``dst`` untouched)."""
     from replay.recover import recover as recover_log
 
-    from rig.commands import quoted
+    from rig.cli.commands import quoted
 
     if dst.exists() and dst.resolve() == src.resolve():
         recover_log(src, dst)                 # its refusal, in its words (OUT is IN)
@@ -37,7 +39,7 @@ def recover(src: Path, dst: Path) -> int:
     try:
         report = recover_log(src, part)
         if report.messages == 0:
-            raise ValueError(f"input: IN: nothing to recover in '{src}' ({report.describe()}); "
+            raise InputError(f"IN: nothing to recover in '{src}' ({report.describe()}); "
                              f"OUT not written")
         part.replace(dst)
     finally:
