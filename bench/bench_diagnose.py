@@ -111,7 +111,7 @@ def main() -> None:
     # 1) analysis without plots: point --plots at nothing by timing the pieces in-process
     from rig.diagnostics.analysis import diagnose_arrays
     from rig.diagnostics.loaders import load_channels
-    from rig.diagnostics.report import _clean
+    from rig.files import json_safe
     from rig.diagnostics.detect import DetectParams
 
     cpu0 = os.times()
@@ -119,7 +119,7 @@ def main() -> None:
     data = load_channels(rec)
     t_load = time.perf_counter() - t0
     doc = diagnose_arrays(*data, window_s=1.0, params=DetectParams(locked_orders=(5.727,)))
-    out.write_text(json.dumps(_clean(doc)))
+    out.write_text(json.dumps(json_safe(doc)))
     t_diag = time.perf_counter() - t0
     cpu1 = os.times()
     cpu = (cpu1.user + cpu1.system + cpu1.children_user + cpu1.children_system

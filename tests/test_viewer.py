@@ -78,9 +78,9 @@ def log(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     # the `rig modal --json` layout, on a coarse grid to keep the test short
     from sim.model import build_model
-    from rig.viewer import model as vm
+    from rig.modal import campbell_doc
 
-    doc = vm.campbell_doc(build_model(load_config(None, [])), [0.0, 3250.0, 6500.0], with_critical=False)
+    doc, _ = campbell_doc(build_model(load_config(None, [])), [0.0, 3250.0, 6500.0], with_critical=False)
     doc["critical_speeds_rpm"] = [3405.0, 5230.0]
     camp = d / "modal.json"
     camp.write_text(json.dumps(doc))

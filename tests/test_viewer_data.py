@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from rig.diagnostics import dsp
 from rig.viewer import data as vd
 from rig.viewer import model as vm
 from rig.viewer.axes import Axes2D, nice_limit, nice_ticks
@@ -36,7 +37,8 @@ def test_a_2_volt_sine_on_a_bin_reads_2_volts(window, tol):
     n = 16384
     f0 = 100 * FS / n                                   # exactly on bin 100
     x = 0.5 + 2.0 * np.sin(2 * np.pi * f0 * np.arange(n) / FS + 0.3)
-    f, a = vd.amplitude_spectrum(x, FS, window=window)
+    spec = dsp.amplitude_spectrum(x, FS, window=window)
+    f, a = spec.f, spec.amplitude
     k = int(np.argmax(a))
     assert f[k] == pytest.approx(f0) and a[k] == pytest.approx(2.0, abs=tol)
     assert a[0] < 1e-9                                  # the mean is removed
@@ -46,8 +48,8 @@ def test_off_bin_the_flattop_window_still_reads_2_volts():
     n = 16384
     f0 = 100.5 * FS / n                                 # worst case: half a bin off
     x = 2.0 * np.cos(2 * np.pi * f0 * np.arange(n) / FS)
-    _, a_hann = vd.amplitude_spectrum(x, FS)
-    _, a_flat = vd.amplitude_spectrum(x, FS, window="flattop")
+    a_hann = dsp.amplitude_spectrum(x, FS).amplitude
+    a_flat = dsp.amplitude_spectrum(x, FS, window="flattop").amplitude
     assert a_flat.max() == pytest.approx(2.0, rel=2e-3)
     assert 0.84 * 2 < a_hann.max() < 0.86 * 2           # Hann scalloping, −1.42 dB
 
@@ -64,7 +66,7 @@ def test_1x_vector_amplitude_and_phase_lag_from_the_keyphasor():
     X2 = vd.order_vector(x, FS, 0.0, pulses, order=2)
     assert abs(X2) == pytest.approx(3.0, rel=1e-3)
     # the order-filtered waveform rebuilds the 1X part
-    th = vd.shaft_angle(t, pulses)
+    th = dsp.shaft_angle(pulses, t)
     ok = np.isfinite(th)
     assert np.allclose(vd.order_waveform(X, th[ok]), A * np.cos(theta[ok] - np.radians(lag)), atol=0.05)
 

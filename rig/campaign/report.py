@@ -7,7 +7,7 @@ import json
 import math
 from pathlib import Path
 
-from rig.atomic import write_atomic
+from rig.files import write_atomic
 from rig.campaign.scoring import _run_score
 from rig.campaign.spec import CampaignSpec, _safe
 

@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rig.files import json_safe
+
 if TYPE_CHECKING:
     from rig.campaign.spec import CampaignSpec
 
@@ -169,21 +171,9 @@ def score(results: list[dict], spec: CampaignSpec) -> dict:
                               "threshold": [float(x) if math.isfinite(x) else None for x in thr]},
                       "scores_pos": s_pos.tolist(), "scores_neg": s_neg.tolist()}
         out["detectors"][d.name] = per
-    return _json_safe(out)
+    return json_safe(out)
 
 
 def _clip(v: np.ndarray) -> np.ndarray:
     """−inf (no detection at all) ranks below every score: a large negative number."""
     return np.where(np.isfinite(v), v, np.where(v > 0, 1e300, -1e300))
-
-
-def _json_safe(v):
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v

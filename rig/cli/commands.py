@@ -64,26 +64,15 @@ def say(line: str) -> None:
 def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = None,
           max_rpm: float = 7000.0, n_speeds: int = 29) -> int:
     """Campbell diagram, critical speeds and the stator local mode of the linear model."""
-    from sim import modal as md
+    from rig.modal import campbell_doc
     from sim.model import build_model
 
-    model = build_model(cfg)
-    speeds = np.linspace(0.0, max_rpm, n_speeds)
-    camp = md.campbell(model, speeds, fmax_hz=450.0)
-    crit = md.critical_speeds(model, max_rpm=max_rpm)
-    f_st0 = md.stator_mode(model, 0.0)
-    f_st1 = md.stator_mode(model, max_rpm)
+    doc, camp = campbell_doc(build_model(cfg), np.linspace(0.0, max_rpm, n_speeds), fmax_hz=450.0)
+    crit, f_st0, f_st1 = doc["critical_speeds_rpm"], doc["stator_mode_hz"], doc["stator_mode_hz_at_max_rpm"]
     print(f"critical speeds (forward whirl × 1X): {', '.join(f'{c:.0f} rpm' for c in crit) or 'none'}")
     print(f"stator local mode (3# Frame): {f_st0:.1f} Hz at 0 rpm, {f_st1:.1f} Hz at {max_rpm:.0f} rpm "
           f"({100 * (f_st1 / f_st0 - 1):+.2f} %)")
     print("modes at 0 rpm below 450 Hz:", ", ".join(f"{f:.1f}" for f in camp.frequencies_hz[0][::2]), "Hz")
-    doc = {
-        "critical_speeds_rpm": crit,
-        "stator_mode_hz": f_st0,
-        "stator_mode_hz_at_max_rpm": f_st1,
-        "campbell": {"speeds_rpm": speeds.tolist(), "frequencies_hz": camp.frequencies_hz,
-                     "whirl": camp.whirl},
-    }
     if json_path is not None:
         Path(json_path).write_text(json.dumps(doc, indent=1))
         print(f"wrote {quoted(json_path)}")

@@ -12,10 +12,11 @@ from typing import Any
 
 from rig.config import check_speeds, cannot_read, is_loopback
 from rig.errors import UsageError
+from rig.files import output_path
 
 
 def modal(cfg: dict[str, Any], args: argparse.Namespace) -> int:
-    json_path = _output(args.json, "--json")
+    json_path = output_path(args.json, "--json")
     plot_path = _image(args.plot, "--plot")
     from rig.cli import commands
 
@@ -32,7 +33,7 @@ def simulate(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
     if args.fs is not None and not (math.isfinite(args.fs) and args.fs > 0):
         raise UsageError(f"--fs must be > 0 Hz (got {args.fs})")
-    out = _output(args.out, "--out")
+    out = output_path(args.out, "--out")
     if out is None or out.suffix.lower() not in (".npz", ".mcap"):
         raise UsageError(f"--out must end in .npz or .mcap (got '{args.out}')")
     if out.suffix.lower() == ".mcap" and args.fs is not None:
@@ -54,6 +55,7 @@ def run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     from sim.simulate import Profile
 
     from rig.cli import nodes
+    from rig.source.scenario import paper_profile
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
@@ -68,7 +70,7 @@ def run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     _listen(cfg, args)
     if args.scenario is not None:
         readable(args.scenario, "--scenario")
-        record = _output(args.record, "--record")
+        record = output_path(args.record, "--record")
         if record is not None and record.suffix.lower() != ".mcap":
             raise UsageError(f"--record must end in .mcap (got '{args.record}')")
         readable(args.zenoh_config, "--zenoh-config")
@@ -88,8 +90,8 @@ def run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         else:
             profile = Profile.ramp(*ramp, args.duration)
     else:
-        profile = nodes.cut(nodes.default_profile(cfg), args.duration)
-    record = _output(args.record, "--record")
+        profile = nodes.cut(paper_profile(cfg), args.duration)
+    record = output_path(args.record, "--record")
     if record is not None and record.suffix.lower() != ".mcap":
         raise UsageError(f"--record must end in .mcap (got '{args.record}')")
     readable(args.zenoh_config, "--zenoh-config")
@@ -98,7 +100,7 @@ def run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 
 def record(cfg: dict[str, Any], args: argparse.Namespace) -> int:
-    out = _output(args.out, "--out")
+    out = output_path(args.out, "--out")
     if out.suffix.lower() != ".mcap":
         raise UsageError(f"--out must end in .mcap (got '{args.out}')")
     for v, flag in ((args.split_mb, "--split-mb"), (args.split_s, "--split-s")):
@@ -150,7 +152,7 @@ def replay(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 def export(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     for f in args.files:
         readable(f, "FILE")
-    out = _output(args.out, "--out") if args.out else Path(args.files[0]).with_suffix("." + args.to)
+    out = output_path(args.out, "--out") if args.out else Path(args.files[0]).with_suffix("." + args.to)
     if out.suffix.lower() != "." + args.to:
         raise UsageError(f"--out must end in .{args.to} for --to {args.to} (got '{out}')")
     if any(Path(f).resolve() == out.resolve() for f in args.files):
@@ -165,7 +167,7 @@ def export(cfg: dict[str, Any], args: argparse.Namespace) -> int:
 
 def recover(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     readable(args.input, "IN")
-    out = _output(args.output, "OUT")
+    out = output_path(args.output, "OUT")
     if out.suffix.lower() != ".mcap":
         raise UsageError(f"OUT must end in .mcap (got '{args.output}')")
     from rig.cli import logs
@@ -179,7 +181,7 @@ def view(cfg: dict[str, Any], args: argparse.Namespace) -> int:
     paths = [Path(f) for f in args.from_log] if args.from_log else None
     for f in paths or []:
         readable(str(f), "--from")
-    save = _output(args.save, "--save")
+    save = output_path(args.save, "--save")
     if save is not None and save.suffix.lower() != ".rrd":
         raise UsageError(f"--save must end in .rrd (got '{args.save}')")
     for v, flag in ((args.port, "--port"), (args.web_port, "--web-port")):
@@ -306,19 +308,9 @@ def _lower_priority(n: int) -> None:
         os.nice(n)
 
 
-def _output(path: str | None, flag: str) -> Path | None:
-    """An output path whose directory exists."""
-    if path is None:
-        return None
-    p = Path(path)
-    if not p.name or not p.parent.is_dir():
-        raise UsageError(f"{flag}: directory does not exist for '{path}'")
-    return p
-
-
 def _image(path: str | None, flag: str) -> Path | None:
     """An output image path whose directory exists and whose suffix matplotlib can write."""
-    p = _output(path, flag)
+    p = output_path(path, flag)
     if p is None:
         return None
     from matplotlib.figure import Figure

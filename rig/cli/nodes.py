@@ -22,14 +22,6 @@ from rig.source.simulated import RigSource, compile_kernels
 from sim.simulate import Profile
 
 
-def default_profile(cfg: dict) -> Profile:
-    """The paper's run (Fig. 22): rpm_low → rpm_high → rpm_low, ramps from ``[run]``."""
-    r = cfg["run"]
-    t_up, t_down = float(r["ramp_up_s"]), float(r["ramp_down_s"])
-    return Profile(np.array([0.0, t_up, t_up + t_down]),
-                   np.array([r["rpm_low"], r["rpm_high"], r["rpm_low"]], float))
-
-
 def cut(profile: Profile, duration_s: float | None) -> Profile:
     """The profile up to ``duration_s`` (the speed there interpolated)."""
     if duration_s is None or duration_s >= profile.t[-1]:

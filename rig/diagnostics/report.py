@@ -7,12 +7,11 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
-
 from rig.diagnostics.analysis import bearing_orders, crb_defect_orders, diagnose_arrays, speed_and_angle
 from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.loaders import load_channels
 from rig.errors import InputError
+from rig.files import json_safe, output_path
 
 
 def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: float = 1.0,
@@ -27,7 +26,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
             raise ValueError(f"--window must be > 0 s (got {window_s})")
         if f_m_hz is not None and not (math.isfinite(f_m_hz) and f_m_hz > 0):
             raise ValueError(f"--f-m must be > 0 Hz (got {f_m_hz})")
-        json_path = _out_file(json_out, "--json")
+        json_path = output_path(json_out, "--json")
         plot_dir = _out_dir(plots_dir) if plots_dir else (json_path.parent if json_path else None)
         data = load_channels(file, channels)
         rig_cfg = data[4].get("config") if isinstance(data[4].get("config"), dict) else cfg
@@ -37,7 +36,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
         raise InputError(f"{e}") from None
     print(format_table(doc))
     if json_path is not None:
-        json_path.write_text(json.dumps(_clean(doc), indent=1))
+        json_path.write_text(json.dumps(json_safe(doc), indent=1))
         print(f"wrote {json_path}")
     if plot_dir is not None:
         from rig.diagnostics.plots import diagnose_plots
@@ -80,15 +79,6 @@ def _params(cfg: dict, band: str | None, locked: str | None, pfa: float | None) 
         raise ValueError(f"{flag.get(field, field)}: {e}") from None
 
 
-def _out_file(path: str | None, flag: str) -> Path | None:
-    if path is None:
-        return None
-    p = Path(path)
-    if not p.name or not p.parent.is_dir():
-        raise ValueError(f"{flag}: directory does not exist for '{path}'")
-    return p
-
-
 def _out_dir(path: str) -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -97,21 +87,6 @@ def _out_dir(path: str) -> Path:
         raise ValueError(f"--plots: directory does not exist for '{path}'")
     p.mkdir(exist_ok=True)
     return p
-
-
-def _clean(v):
-    """JSON without NaN/inf: non-finite floats become null."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
 
 
 def with_unit(v, unit: str) -> str:

@@ -103,10 +103,7 @@ class Scenario:
         p = self.profile
         dur = p.get("duration_s")
         if p.get("paper"):
-            r = cfg["run"]
-            t_up, t_dn = float(r["ramp_up_s"]), float(r["ramp_down_s"])
-            prof = Profile(np.array([0.0, t_up, t_up + t_dn]),
-                           np.array([r["rpm_low"], r["rpm_high"], r["rpm_low"]], float))
+            prof = paper_profile(cfg)
         elif "t_s" in p:
             prof = Profile(np.asarray(p["t_s"], float), np.asarray(p["rpm"], float))
         elif "ramp" in p:
@@ -125,6 +122,14 @@ class Scenario:
         return {"name": self.name, "description": self.description, "seed": self.seed,
                 "profile": self.profile, "noise": {"scale": self.noise_scale}, "config": self.config,
                 "faults": [f.to_dict() for f in self.faults], "source": self.source}
+
+
+def paper_profile(cfg: dict) -> Profile:
+    """The paper's run (Fig. 22): rpm_low → rpm_high → rpm_low, ramps from ``[run]``."""
+    r = cfg["run"]
+    t_up, t_down = float(r["ramp_up_s"]), float(r["ramp_down_s"])
+    return Profile(np.array([0.0, t_up, t_up + t_down]),
+                   np.array([r["rpm_low"], r["rpm_high"], r["rpm_low"]], float))
 
 
 def with_duration(profile: Profile, duration_s: float) -> Profile:

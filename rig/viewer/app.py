@@ -19,6 +19,7 @@ import rerun as rr
 
 from rig import wire_pb2 as pb
 from rig.bus import wire
+from rig.diagnostics import dsp
 from rig.viewer import data as vd
 from rig.viewer.model import LinearModel
 from rig.viewer.panels import Panels
@@ -286,7 +287,8 @@ class RigViewer:
                 ch.vector = complex(np.nan, np.nan)
                 continue
             x, t0 = got
-            f, amp = vd.amplitude_spectrum(x, ch.fs)
+            spec = dsp.amplitude_spectrum(x, ch.fs)
+            f, amp = spec.f, spec.amplitude
             k = int(np.searchsorted(f, o.fmax_hz, side="right"))
             spectra[ch.name] = (f[:k], amp[:k])
             if show:

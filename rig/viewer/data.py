@@ -18,7 +18,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import find_peaks, get_window
+from scipy.signal import find_peaks
+
+from rig.diagnostics import dsp
 
 # ---------------------------------------------------------------- display units
 
@@ -68,24 +70,6 @@ class Envelope:
 
 # ---------------------------------------------------------------- spectra
 
-def amplitude_spectrum(x: np.ndarray, fs_hz: float, *, window: str = "hann") -> tuple[np.ndarray, np.ndarray]:
-    """One-sided amplitude spectrum scaled to peak amplitude: a sine of amplitude A centred
-    on a bin reads A (off-bin it reads up to 15 % low with Hann, 0.1 % with ``flattop``).
-
-    Returns (f_hz, amplitude) in the units of x; the mean is removed first.
-    """
-    x = np.asarray(x, float)
-    n = len(x)
-    if n < 2:
-        raise ValueError(f"x: need at least 2 samples, got {n}")
-    w = get_window(window, n, fftbins=True)
-    amp = np.abs(np.fft.rfft((x - x.mean()) * w)) * (2.0 / w.sum())
-    amp[0] /= 2.0
-    if n % 2 == 0:
-        amp[-1] /= 2.0
-    return np.fft.rfftfreq(n, 1.0 / fs_hz), amp
-
-
 def spectral_peaks(f_hz: np.ndarray, amp: np.ndarray, *, n: int = 8, floor_db: float = -40.0,
                    f_min_hz: float = 2.0, min_spacing_hz: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
     """The ``n`` most prominent peaks of a spectrum above ``floor_db`` re its largest value,
@@ -128,15 +112,6 @@ def sideband_markers(f_m_hz: float, f_r_hz: float, fmax_hz: float, *, k_max: int
 
 # ---------------------------------------------------------------- keyphasor, 1X vector
 
-def shaft_angle(t_s: np.ndarray, pulses_s: np.ndarray) -> np.ndarray:
-    """Shaft angle (rad) from the keyphasor: 2π·k at pulse k, linear in between; NaN
-    outside the first and last pulse."""
-    p = np.asarray(pulses_s, float)
-    if len(p) < 2:
-        return np.full(np.shape(t_s), np.nan)
-    return np.interp(t_s, p, 2 * np.pi * np.arange(len(p)), left=np.nan, right=np.nan)
-
-
 def speed_from_pulses(pulses_s: np.ndarray) -> float:
     """Mean shaft speed (Hz) over the pulses, NaN with fewer than two."""
     p = np.asarray(pulses_s, float)
@@ -147,19 +122,17 @@ def order_vector(x: np.ndarray, fs_hz: float, t0_s: float, pulses_s: np.ndarray,
                  order: int = 1) -> complex:
     """The complex amplitude X of the ``order``-th shaft order, x ≈ Re(X e^{i·order·θ}),
     over the whole revolutions between the first and last keyphasor pulse inside the
-    record (x[k] at t0_s + k/fs_hz). NaN when the record holds less than one revolution.
-    Follows the speed as it changes: the angle, not time, is the reference."""
+    record (x[k] at t0_s + k/fs_hz): ``rig.diagnostics.dsp``'s shaft angle and order
+    vector, unwindowed over whole revolutions. NaN when the record holds less than one
+    revolution. Follows the speed as it changes: the angle, not time, is the reference."""
     x = np.asarray(x, float)
     t = t0_s + np.arange(len(x)) / fs_hz
-    p = np.asarray(pulses_s, float)
+    p = np.unique(np.asarray(pulses_s, float))         # sorted, once each (a log played in a loop)
     p = p[(p >= t[0]) & (p <= t[-1])] if len(x) else p[:0]
     if len(p) < 2:
         return complex(np.nan, np.nan)
     sel = (t >= p[0]) & (t < p[-1])
-    th = shaft_angle(t[sel], p)
-    xs = x[sel]
-    xs = xs - xs.mean()
-    return complex(2.0 / len(xs) * np.sum(xs * np.exp(-1j * order * th)))
+    return dsp.order_vector(x[sel], dsp.shaft_angle(p, t[sel]), order, window="boxcar")
 
 
 def amplitude_phase(X: complex) -> tuple[float, float]:

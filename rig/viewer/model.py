@@ -28,22 +28,6 @@ if TYPE_CHECKING:
 RPM = 2 * np.pi / 60.0
 
 
-def campbell_doc(model, speeds_rpm: Sequence[float], *, fmax_hz: float = 450.0,
-                 with_critical: bool = True) -> dict:
-    """What ``rig modal --json`` writes: Campbell diagram (frequencies and whirl per speed),
-    critical speeds and the 3# Frame local mode, for a built ``sim.model.Model``."""
-    from sim import modal as md
-
-    speeds = np.asarray(speeds_rpm, float)
-    camp = md.campbell(model, speeds, fmax_hz=fmax_hz)
-    return {
-        "critical_speeds_rpm": md.critical_speeds(model, max_rpm=float(speeds[-1])) if with_critical else [],
-        "stator_mode_hz": md.stator_mode(model, 0.0),
-        "campbell": {"speeds_rpm": speeds.tolist(), "frequencies_hz": camp.frequencies_hz,
-                     "whirl": camp.whirl},
-    }
-
-
 def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
               campbell_speeds_rpm: Sequence[float] | None = None, fmax_hz: float = 450.0,
               campbell_path: str | None = None) -> None:
@@ -54,9 +38,9 @@ def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
     grid. Each file is written atomically as soon as it is ready."""
     import io
 
+    from rig.files import write_atomic
+    from rig.modal import campbell_doc
     from sim.model import build_model
-
-    from rig.atomic import write_atomic
 
     with contextlib.suppress(OSError, AttributeError):
         os.nice(10)
@@ -73,7 +57,7 @@ def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
     atomic(ods_path, lambda f: np.savez(f, speeds_rpm=speeds, Q=Q))
     if campbell_path is None:
         return
-    doc = campbell_doc(model, campbell_speeds_rpm, fmax_hz=fmax_hz, with_critical=False)
+    doc, _ = campbell_doc(model, campbell_speeds_rpm, fmax_hz=fmax_hz, with_critical=False)
     c = doc["campbell"]
     doc["critical_speeds_rpm"] = critical_from_campbell(c["speeds_rpm"], c["frequencies_hz"], c["whirl"])
     doc["critical_speeds_note"] = "interpolated on the Campbell grid"

@@ -161,7 +161,7 @@ def optimize_rrd(path: Path) -> bool:
     """Compact the chunks of an .rrd in place (``rerun rrd optimize``): smaller, loaded fully
     before a viewer's first frames, and with the footer (chunk manifest) the streaming sink
     leaves out. The file is left as it was if that fails."""
-    from rig.atomic import temporary_beside
+    from rig.files import temporary_beside
 
     tmp = temporary_beside(path, ".optimizing")     # ours, made exclusively: rerun writes over it
     try:

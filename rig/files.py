@@ -1,11 +1,17 @@
-"""Files written whole or not at all, through a temporary file made safely beside them."""
+"""Files the rig writes: whole or not at all (through a temporary file made safely beside
+them), at a path whose directory exists, JSON without NaN."""
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 from pathlib import Path
+
+import numpy as np
+
+from rig.errors import InputError
 
 
 def temporary_beside(path: Path, suffix: str = ".tmp") -> Path:
@@ -40,3 +46,28 @@ def write_atomic(path: str | Path, data: bytes) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def output_path(path: str | None, flag: str) -> Path | None:
+    """An output path whose directory exists (None for None); InputError naming ``flag``."""
+    if path is None:
+        return None
+    p = Path(path)
+    if not p.name or not p.parent.is_dir():
+        raise InputError(f"{flag}: directory does not exist for '{path}'")
+    return p
+
+
+def json_safe(v):
+    """``v`` as plain JSON values: non-finite floats become null, numpy scalars Python's."""
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
