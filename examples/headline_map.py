@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 from rig.config import load_config  # noqa: E402
 from rig.diagnostics.loaders import load_channels  # noqa: E402
 from rig.diagnostics.dsp import rpm_frequency_map  # noqa: E402
-from rig.cli.nodes import simulate_to_mcap  # noqa: E402
+from rig.cli.commands import simulate_to_mcap  # noqa: E402
 from sim.modal import stator_mode  # noqa: E402
 from sim.model import build_model  # noqa: E402
 from sim.simulate import Profile  # noqa: E402

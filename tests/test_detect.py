@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from rig.diagnostics import dsp
-from rig.diagnostics.detect import DetectParams, analyse_window, carrier, line_ratios, threshold, threshold_mean
+from rig.diagnostics.detect import DetectParams, analyse_window, carrier, line_ratios
+from rig.diagnostics.frame import threshold, threshold_mean
 
 FS = 8192.0
 N = 8192                                    # 1 s windows, 1 Hz bins

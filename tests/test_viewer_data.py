@@ -150,8 +150,8 @@ def test_linear_model_shape_matches_the_unbalance_response_and_fits_measurements
     iy, iz = model.stations["disk1"]
     assert 0.5 * (abs(Q[iy] + 1j * Q[iz]) + abs(Q[iy] - 1j * Q[iz])) == pytest.approx(semi["disk1"][0])
     alpha = 0.7 * np.exp(0.4j)
-    assert vm.fit_shape(Q[[iy, iz]], alpha * Q[[iy, iz]]) == pytest.approx(alpha)
-    assert vm.fit_shape(Q[[iy, iz]], [np.nan, np.nan]) == 1.0
+    assert vd.fit_shape(Q[[iy, iz]], alpha * Q[[iy, iz]]) == pytest.approx(alpha)
+    assert vd.fit_shape(Q[[iy, iz]], [np.nan, np.nan]) == 1.0
     lines = vm.node_lines(model)
     assert np.all(np.diff(lines["rotor"][0]) > 0) and lines["casing"][1].shape[1] == 2
 

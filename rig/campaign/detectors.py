@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.diagnostics import detect, dsp
+from rig.diagnostics import detect, dsp, frame
 from rig.diagnostics.detect import DetectParams
 from sim.bearing import defect_orders
 
@@ -209,14 +209,14 @@ def fm_margin(x, fs: float, f_r, angle_rad, params: DetectParams
     if not sel.any():
         return -math.inf, -math.inf, None, False
     enbw = dsp.enbw_bins(params.window, len(fr.xw))
-    t_line = detect.threshold(int(sel.sum()), params.pfa, params.floor_bins, enbw)
-    t_sb = detect.threshold(3, params.pfa_sideband, params.floor_bins, enbw)
+    t_line = frame.threshold(int(sel.sum()), params.pfa, params.floor_bins, enbw)
+    t_sb = frame.threshold(3, params.pfa_sideband, params.floor_bins, enbw)
     # the strongest unlocked local maximum that is not window leakage of a stronger line (a
     # skirt bin of a strong 2X is no evidence of a line; the main path rejects it too)
-    peak = detect.local_maxima(fr.amp)
+    peak = frame.local_maxima(fr.amp)
     idx = np.nonzero(sel & peak)[0] if (sel & peak).any() else np.nonzero(sel)[0]
     ranked = idx[np.argsort(fr.snr[idx])[::-1]][:64]
-    i = next((int(j) for j in ranked if not detect._leakage(fr, int(j))), int(ranked[-1]))
+    i = next((int(j) for j in ranked if not frame._leakage(fr, int(j))), int(ranked[-1]))
     f_c = float(i * fr.df)
     amp_1x = abs(detect._vectors(fr)[0])
     sbs = detect._sidebands(fr, f_c, (-1, 1), amp_1x)

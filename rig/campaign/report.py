@@ -7,9 +7,9 @@ import json
 import math
 from pathlib import Path
 
-from rig.files import write_atomic
 from rig.campaign.scoring import _run_score
 from rig.campaign.spec import CampaignSpec, _safe
+from rig.files import write_atomic
 
 
 def _write_json(path: Path, doc) -> None:

@@ -98,8 +98,6 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     profile = Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
     settle = float(cfg["sim"]["settle"])
     if out.suffix.lower() == ".mcap":
-        from rig.cli.nodes import simulate_to_mcap
-
         show = _progress("simulate")
         r = simulate_to_mcap(cfg, profile, out, rig_id=rig_id, progress=lambda f: show(f, settle + f * duration))
         show(1.0, settle + duration)
@@ -161,8 +159,6 @@ def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ram
     rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
     settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
     if Path(out).suffix.lower() == ".mcap":
-        from rig.cli.nodes import simulate_to_mcap
-
         show = _progress("simulate")
         r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
                              progress=lambda f: show(f, settle + f * duration_s),
@@ -221,3 +217,44 @@ def run_scenario(cfg: dict, scenario_path: str, *, rpm=None, ramp=None, duration
     return nodes.run(rig, profile=profile, rig_id=rig_id, speed_factor=speed_factor, record=record,
                      zenoh_config=zenoh_config, faults=sc.faults, fault_seed=int(rig["daq"]["seed"]),
                      scenario=sc.to_dict(), view=view)
+
+
+def simulate_to_mcap(cfg: dict, profile, out: Path, *, rig_id: str, progress=None,
+                     faults=(), fault_seed: int = 0, scenario: dict | None = None) -> dict:
+    """``rig simulate --out F.mcap``: the live rig's messages straight into a file (with a
+    scenario's faults, rig.source.scenario)."""
+    from replay.writer import LogWriter
+    from rig.source.simulated import RigSource, compile_kernels
+
+    source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),
+                       block_s=float(cfg["run"]["block_s"]), faults=faults, fault_seed=fault_seed,
+                       scenario=scenario)
+    compile_kernels(source.sim, source.fs_sim, lambda line: print(f"simulate: {line}", file=sys.stderr))
+    t0 = time.perf_counter()
+    if progress is not None:
+        progress(0.0)
+    n_blocks = contact_sum = events = 0
+    with LogWriter(out, metadata=source.mcap_metadata()) as w:
+        w.write_outgoing(source.status(state="starting", wall_ns=source.start_ns, sim_s=0.0, lag_s=0.0,
+                                       overruns=0, blocks=0, rpm=float(profile.rpm[0]), speed_factor=0.0))
+        sim_s = rpm = 0.0
+        for blk in source.blocks():
+            for m in blk.messages:
+                w.write_outgoing(m)
+            n_blocks += 1
+            contact_sum += blk.contact_fraction
+            events += int(blk.stats.get("events", 0))
+            sim_s, rpm = blk.t_end_s, blk.rpm
+            if n_blocks % int(round(0.5 / source.block_s)) == 0:   # a status every 0.5 s simulated
+                w.write_outgoing(source.status(state="running", wall_ns=source.start_ns + int(sim_s * 1e9),
+                                               sim_s=sim_s, lag_s=0.0, overruns=0, blocks=n_blocks,
+                                               rpm=rpm, speed_factor=0.0))
+            if progress is not None:
+                progress(sim_s / source.duration_s)
+        w.write_outgoing(source.status(state="finished", wall_ns=source.start_ns + int(sim_s * 1e9),
+                                       sim_s=sim_s, lag_s=0.0, overruns=0, blocks=n_blocks, rpm=rpm,
+                                       speed_factor=0.0, message="end of profile"))
+        messages = w.messages
+    return {"blocks": n_blocks, "messages": messages, "wall_s": time.perf_counter() - t0,
+            "sim_s": sim_s, "events": events, "contact": contact_sum / max(n_blocks, 1),
+            "files": [str(out)], "fs_hz": source.fs_sim}

@@ -1,6 +1,7 @@
-"""The processes of the rig: ``rig run`` (live rig), ``rig record`` (recorder node) and the
-MCAP output of ``rig simulate``. Signals, subprocesses and printing live here; the loops
-are ``rig.source.pacing.run_live`` and ``replay.recorder.record``."""
+"""The processes of the rig on the bus: ``rig run`` (live rig), ``rig record`` (recorder
+node), ``rig replay`` and ``rig diagnose --live``. Signals, subprocesses and printing live
+here; the loops are ``rig.source.pacing.run_live``, ``replay.recorder.Recorder``,
+``replay.replayer.Replayer`` and ``rig.diagnostics.live.LiveAnalyzer``."""
 
 from __future__ import annotations
 
@@ -207,46 +208,6 @@ def _trigger_key(triggers, enabled: bool):
 
     with key_presses(on_key) as interactive:
         yield interactive
-
-
-def simulate_to_mcap(cfg: dict, profile: Profile, out: Path, *, rig_id: str, progress=None,
-                     faults=(), fault_seed: int = 0, scenario: dict | None = None) -> dict:
-    """``rig simulate --out F.mcap``: the live rig's messages straight into a file (with a
-    scenario's faults, rig.source.scenario)."""
-    from replay.writer import LogWriter
-
-    source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),
-                       block_s=float(cfg["run"]["block_s"]), faults=faults, fault_seed=fault_seed,
-                       scenario=scenario)
-    compile_kernels(source.sim, source.fs_sim, lambda line: print(f"simulate: {line}", file=sys.stderr))
-    t0 = time.perf_counter()
-    if progress is not None:
-        progress(0.0)
-    n_blocks = contact_sum = events = 0
-    with LogWriter(out, metadata=source.mcap_metadata()) as w:
-        w.write_outgoing(source.status(state="starting", wall_ns=source.start_ns, sim_s=0.0, lag_s=0.0,
-                                       overruns=0, blocks=0, rpm=float(profile.rpm[0]), speed_factor=0.0))
-        sim_s = rpm = 0.0
-        for blk in source.blocks():
-            for m in blk.messages:
-                w.write_outgoing(m)
-            n_blocks += 1
-            contact_sum += blk.contact_fraction
-            events += int(blk.stats.get("events", 0))
-            sim_s, rpm = blk.t_end_s, blk.rpm
-            if n_blocks % int(round(0.5 / source.block_s)) == 0:   # a status every 0.5 s simulated
-                w.write_outgoing(source.status(state="running", wall_ns=source.start_ns + int(sim_s * 1e9),
-                                               sim_s=sim_s, lag_s=0.0, overruns=0, blocks=n_blocks,
-                                               rpm=rpm, speed_factor=0.0))
-            if progress is not None:
-                progress(sim_s / source.duration_s)
-        w.write_outgoing(source.status(state="finished", wall_ns=source.start_ns + int(sim_s * 1e9),
-                                       sim_s=sim_s, lag_s=0.0, overruns=0, blocks=n_blocks, rpm=rpm,
-                                       speed_factor=0.0, message="end of profile"))
-        messages = w.messages
-    return {"blocks": n_blocks, "messages": messages, "wall_s": time.perf_counter() - t0,
-            "sim_s": sim_s, "events": events, "contact": contact_sum / max(n_blocks, 1),
-            "files": [str(out)], "fs_hz": source.fs_sim}
 
 
 def diagnose_live(cfg: dict, *, zenoh_config: str | None, window_s: float, hop_s: float,

@@ -13,10 +13,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rig.diagnostics import detect, dsp
+from rig.diagnostics import detect, dsp, frame
 from rig.diagnostics.detect import DetectParams, line_ratios
-from rig.diagnostics.lines import RunLines, SteadyAverage
+from rig.diagnostics.lines import RunLines
 from rig.diagnostics.loaders import load_channels
+from rig.diagnostics.tracks import SteadyAverage
 
 
 def speed_and_angle(n: int, fs: float, rpm, keyphasor_s) -> tuple[np.ndarray, np.ndarray]:
@@ -51,7 +52,7 @@ def window_spans(n: int, fs: float, window_s: float, f_r, *, min_f_r_hz: float =
 
 def _pass1(x, fs: float, f_r, angle, spans, params: DetectParams) -> tuple[list[dict], list[dict]]:
     """Each window's lines (rig.diagnostics.detect.window_lines) and the lines of its steady stretches
-    (rig.diagnostics.lines.SteadyAverage)."""
+    (rig.diagnostics.tracks.SteadyAverage)."""
     avg = SteadyAverage(params, len(spans))
     out, averaged = [], []
     for j, (i0, i1) in enumerate(spans):
@@ -65,7 +66,7 @@ def _pass1(x, fs: float, f_r, angle, spans, params: DetectParams) -> tuple[list[
 
 def _pass2(x, fs: float, f_r, angle, spans, params: DetectParams, carriers, learned) -> list[tuple[dict, np.ndarray]]:
     """Each window measured at the carriers (rig.diagnostics.detect.measure_at), and the orders of the
-    ``learned`` families present in it (rig.diagnostics.detect.active_orders; pass 1 read the others)."""
+    ``learned`` families present in it (rig.diagnostics.frame.active_orders; pass 1 read the others)."""
     out = []
     lp = replace(params, locked_orders=tuple(learned))
     for i0, i1 in spans:
@@ -74,7 +75,7 @@ def _pass2(x, fs: float, f_r, angle, spans, params: DetectParams, carriers, lear
         if learned:
             orders = run_orders(lp, fs, fr.fr_lo)
             orders = orders[np.abs(orders - np.round(orders)) > 1e-9]     # the integers: read in pass 1
-            act = detect.active_orders(fr, orders, detect.threshold(3, params.pfa_sideband, params.floor_bins,
+            act = frame.active_orders(fr, orders, frame.threshold(3, params.pfa_sideband, params.floor_bins,
                                                                     dsp.enbw_bins(params.window, i1 - i0)))
         out.append(({f0: detect.measure_at(fr, f0, params.k_max) for f0 in carriers}, act))
     return out
@@ -83,7 +84,7 @@ def _pass2(x, fs: float, f_r, angle, spans, params: DetectParams, carriers, lear
 def run_orders(params: DetectParams, fs: float, f_r_min: float) -> np.ndarray:
     """The speed-locked orders whose lines can fall below fs/2 at shaft frequency f_r_min:
     the integers and the families of ``params.locked_orders``."""
-    return detect._locked(tuple(params.locked_orders), params.locked_combinations, int(0.5 * fs / f_r_min) + 2)
+    return frame._locked(tuple(params.locked_orders), params.locked_combinations, int(0.5 * fs / f_r_min) + 2)
 
 
 def analyse_run(chans: dict, fs: float, f_r, angle, *, window_s: float = 1.0,

@@ -23,7 +23,8 @@ from rig.bus import wire
 from rig.diagnostics import detect
 from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.dsp import shaft_angle
-from rig.diagnostics.lines import RunLines, SteadyAverage
+from rig.diagnostics.lines import RunLines
+from rig.diagnostics.tracks import SteadyAverage
 
 
 @dataclass

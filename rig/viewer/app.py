@@ -310,7 +310,7 @@ class RigViewer:
             self._t_view = T
             self.panels.orbits(T, pulses, f_r)
             if np.isfinite(rpm) and rpm > 0 and self.model.ensure():
-                self.panels.shape(self.model, rpm, f_r)
+                self.panels.shape(self.model.model, self.model.nodes, self.model.ods, rpm, f_r)
 
     def refresh(self, *, everything: bool = True) -> None:
         """Rewrite the plots that are not over time (``Panels.refresh``)."""

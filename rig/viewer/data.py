@@ -234,6 +234,16 @@ class RpmMap:
         return colormap(v[::-1])
 
 
+def fit_shape(model_at: np.ndarray, measured: np.ndarray) -> complex:
+    """Complex factor α minimising |α·model − measured| over the finite measured values
+    (least squares); 1 when nothing is measured."""
+    m = np.asarray(model_at, complex)
+    y = np.asarray(measured, complex)
+    ok = np.isfinite(y) & np.isfinite(m)
+    den = np.sum(np.abs(m[ok]) ** 2)
+    return complex(np.sum(np.conj(m[ok]) * y[ok]) / den) if ok.any() and den > 0 else 1.0 + 0j
+
+
 # ---------------------------------------------------------------- diagnostic reports
 
 MAX_ITEMS = 64            # lines or alerts one report may carry into the viewer

@@ -76,16 +76,6 @@ def unbalance_shape(model, speed_rpm: float) -> np.ndarray:
     return np.linalg.solve(Z, F)
 
 
-def fit_shape(model_at: np.ndarray, measured: np.ndarray) -> complex:
-    """Complex factor α minimising |α·model − measured| over the finite measured values
-    (least squares); 1 when nothing is measured."""
-    m = np.asarray(model_at, complex)
-    y = np.asarray(measured, complex)
-    ok = np.isfinite(y) & np.isfinite(m)
-    den = np.sum(np.abs(m[ok]) ** 2)
-    return complex(np.sum(np.conj(m[ok]) * y[ok]) / den) if ok.any() and den > 0 else 1.0 + 0j
-
-
 def node_lines(model) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Axial positions (m) and (y, z) DOF indices of the rotor nodes and of the casing
     nodes, each sorted along x: {"rotor": (x, idx[n, 2]), "casing": (x, idx[n, 2])}."""

@@ -4,18 +4,13 @@ deflection shape, Campbell diagram, rpm–frequency map, Bode, timebase, alerts 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 import rerun as rr
 
 from rig.viewer import data as vd
 from rig.viewer.axes import BODE_AMP, BODE_PHASE, ORBIT_AX, TIMEBASE_AX, WIDE_AX, Axes2D, nice_limit
-from rig.viewer.model import fit_shape
 from rig.viewer.state import STATIONS, TIMELINE, ViewState, _Channel, displacement_um, rss_mb, vector_um
 
-if TYPE_CHECKING:
-    from rig.viewer.model import LinearModel
 
 COLORS = {  # tab20 pairs: vertical dark, horizontal light
     "disk1_v": (31, 119, 180), "disk1_h": (174, 199, 232), "disk2_v": (255, 127, 14),
@@ -173,12 +168,12 @@ class Panels:
             self.rec.log(f"{base}/keyphasor", rr.Points2D(ax.to_canvas(z[ip], y[ip]), colors=[ORANGE],
                                                           radii=rr.Radius.ui_points(4.0)))
 
-    def shape(self, lm: LinearModel, rpm: float, f_r: float) -> None:
-        """The model's 1X shape at the nearest grid speed, scaled to the measured 1X vectors."""
-        m, nodes = lm.model, lm.nodes
-        if lm.ods is None:
+    def shape(self, m, nodes: dict, ods: tuple[np.ndarray, np.ndarray] | None, rpm: float, f_r: float) -> None:
+        """The model ``m``'s 1X shape (``ods``: speeds, shapes) at the nearest grid speed,
+        scaled to the measured 1X vectors."""
+        if ods is None:
             return
-        speeds, table = lm.ods
+        speeds, table = ods
         Q = table[int(np.argmin(np.abs(speeds - rpm)))]     # the model's shape at the nearest grid speed
         # measured 1X displacement (m) at the stations, where both channels are there
         model_at, measured, where = [], [], {}
@@ -193,7 +188,7 @@ class Panels:
             model_at += [Q[iy], Q[iz]]
             measured += [Y[0] * 1e-6, Z[0] * 1e-6]
             where[st] = (Y[0] * 1e-6, Z[0] * 1e-6)
-        alpha = fit_shape(np.array(model_at), np.array(measured))
+        alpha = vd.fit_shape(np.array(model_at), np.array(measured))
         Qs = alpha * Q
         x_r, idx_r = nodes["rotor"]
         peak = float(np.max(np.abs(Qs[idx_r]))) if len(idx_r) else 0.0
