@@ -1,18 +1,13 @@
 """MCAP written record by record: the message path in two struct packs.
 
-The recorder writes every message of the bus: at ``rig replay --max`` that is ~30 k
-messages and ~70 MB a second, and the ``mcap`` package's ``Writer`` spends ~10 µs of
-Python per message (a ``Message`` dataclass, a dozen small writes into a ``BytesIO``,
-statistics kept per message) and compresses each chunk at zstd's default level 3
-(~200 MB/s here, hard-wired). ``McapWriter`` writes the same file layout (the spec's
-records; what ``mcap``'s ``Writer`` with its defaults writes, less its empty summary
-groups): a message is one header pack and its bytes appended to the chunk in progress,
-its index entry two integers in a list; a chunk is compressed with a reused
-``ZstdCompressor`` at ``zstd_level`` (default 1: ~3× faster than 3, chunks ~8 % larger).
-The rare records (header, schema, channel, metadata, indexes, statistics, footer) are
-written with ``mcap.records``. Compressing, checksumming and writing a closed chunk is
-done by a worker thread (all three release the GIL), so the recorder's thread goes on
-taking messages meanwhile, on the other core when there is one.
+``McapWriter`` writes the file layout of the spec's records (what ``mcap``'s ``Writer``
+with its defaults writes, less its empty summary groups), because the recorder writes every
+message of the bus and ``mcap``'s ``Writer`` spends too much Python per message for it
+(the figures: docs/performance.md, "Recorder and replay"). A message is one header pack and
+its bytes appended to the chunk in progress; a closed chunk is compressed (a reused
+``ZstdCompressor`` at ``zstd_level``, default 1), checksummed and written by a worker
+thread, so the recorder's thread goes on taking messages meanwhile. The rare records
+(header, schema, channel, metadata, indexes, statistics, footer) go through ``mcap.records``.
 
 Schema and channel records go into the chunk in progress, as ``mcap``'s writer does, so
 a file cut short still defines what its complete chunks hold (``replay.mcapfile``).

@@ -5,8 +5,8 @@ each channel in engineering units, the speed readings and the keyphasor pulses, 
 ``hop_s`` of data it adds each channel's latest window to the run-level identification of
 rig.diagnostics.lines (``RunLines``, the same as `rig diagnose` runs offline, over the last
 ``history_s``) and reports that window's decision at the run's f_M so far: the rule of
-``rig.diagnostics.lines.decide``, with the neighbouring windows before it only. ``rig.nodes.diagnose_live``
-is the node loop on zenoh.
+``rig.diagnostics.lines.decide``, with the neighbouring windows before it only.
+``rig.cli.nodes.diagnose_live`` is the node loop on zenoh.
 """
 
 from __future__ import annotations
