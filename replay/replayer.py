@@ -1,6 +1,6 @@
 """The replay node: a log's messages back on zenoh, same keys, same bytes, original timing.
 
-``replay`` is the process loop between ``replay.player.Player`` (when is what due) and
+``Replayer`` is the process loop between ``replay.player.Player`` (when is what due) and
 ``rig.bus`` (reliable BLOCK publishers): a consumer cannot tell it from the live rig.
 Each topic keeps its encoding ``application/protobuf;<schema>``; the message bytes are
 the file's, untouched. For every rig id of the log the node declares the liveliness
@@ -206,255 +206,278 @@ class _Node:
                 d.undeclare()
 
 
-def replay(session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
-           commands: queue.Queue | None = None, paused: bool = False,
-           wait_subscribers_s: float = 2.0, status_period_s: float = 0.5,
-           on_status: Callable[[Player, str], None] | None = None,
-           log_line: Callable[[str], None] = print,
-           clock: Callable[[], float] = time.monotonic) -> ReplaySummary:
-    """Publish ``log`` with ``opts`` until its end (every pass, with ``--loop``), a
-    ``quit`` command or ``stop``. ``commands`` receives control text from the keyboard
-    too; ``on_status(player, state)`` is called with every status published.
-    ``wait_subscribers_s``: how long to wait for a subscriber, at the start and whenever
-    none is left, before going on without."""
-    commands = commands if commands is not None else queue.Queue()
-    keep, start_ns, end_ns = window(log, opts)
-    t0_ns = log.start_ns
+def replay(session, log: LogFiles, opts: PlayOptions, **kw) -> ReplaySummary:
+    """Publish ``log`` with ``opts`` (``Replayer``'s keywords); the summary."""
+    return Replayer(session, log, opts, **kw).run()
 
-    def messages():
-        return prefetch(lambda: log.messages(keep=keep, start_ns=start_ns, end_ns=end_ns))
 
-    player = Player(messages, t0_ns=t0_ns, start_s=opts.start_s, rate=opts.rate,
-                    max_speed=opts.max_speed, loop=opts.loop, clock=clock)
-    meta = log.rig_meta()
-    nodes: dict[str, _Node] = {}
-    pubs: dict[str, object] = {}
-    express = not opts.max_speed
-    reach = _Reach(session, clock)
-    out = ReplaySummary(0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, "end of log")
+class Replayer:
+    """The replay node of one log (module docstring): ``run`` publishes ``log`` with ``opts``
+    until its end (every pass, with ``--loop``), a ``quit`` command or ``stop``.
+    ``commands`` receives control text from the keyboard too; ``on_status(player, state)``
+    is called with every status published. ``wait_subscribers_s``: how long to wait for a
+    subscriber, at the start and whenever none is left, before going on without."""
 
-    def node(rid: str) -> _Node:
-        n = nodes.get(rid)
-        if n is None:
-            n = nodes[rid] = _Node(session, rid, meta if meta.get("rig_id") == rid else None, commands)
-        return n
+    def __init__(self, session, log: LogFiles, opts: PlayOptions, *, stop: bus.StopFlag,
+                 commands: queue.Queue | None = None, paused: bool = False,
+                 wait_subscribers_s: float = 2.0, status_period_s: float = 0.5,
+                 on_status: Callable[[Player, str], None] | None = None,
+                 log_line: Callable[[str], None] = print,
+                 clock: Callable[[], float] = time.monotonic):
+        self.session, self.log, self.opts, self.stop = session, log, opts, stop
+        self.commands = commands if commands is not None else queue.Queue()
+        self.paused, self.wait_subscribers_s, self.status_period_s = paused, wait_subscribers_s, status_period_s
+        self.on_status, self.log_line, self.clock = on_status, log_line, clock
+        self.keep, self.start_ns, self.end_ns = window(log, opts)
+        self.player = Player(self.messages, t0_ns=log.start_ns, start_s=opts.start_s, rate=opts.rate,
+                             max_speed=opts.max_speed, loop=opts.loop, clock=clock)
+        self.meta = log.rig_meta()
+        self.nodes: dict[str, _Node] = {}
+        self.pubs: dict[str, object] = {}
+        self.express = not opts.max_speed
+        self.reach = _Reach(session, clock)
+        self.out = ReplaySummary(0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, "end of log")
+        self.rpm = 0.0
+        self.lags: list[float] = []
+        self.alone_since: float | None = None     # since when no subscriber matched
+        self.told = False                         # ... and that the replay goes on without
+        self.quit = False
+        self._bytes = self._skipped = 0
 
-    def publisher(topic: str, schema: str):
-        p = pubs.get(topic)
-        if p is None:
-            p = pubs[topic] = bus.data_publisher(session, topic, schema, express=express)
-            reach.watch(topic, p)
-        return p
+    def run(self) -> ReplaySummary:
+        """Publish the log; the summary of what went out."""
+        if self.meta.get("rig_id"):
+            self.node(str(self.meta["rig_id"]))
+        t_start = self.clock()
+        restore_switch = bus.quick_gil_handoff()   # a due message waits less for the reader thread
+        try:
+            self._prepare()
+            self.player.start()
+            t_start = self.clock()
+            self._loop()
+            if self.stop.is_set() and self.out.reason == "end of log":
+                self.out.reason = self.stop.reason or "stopped"
+            wall_s = self.clock() - t_start
+            self.status("finished", self.out.reason + waits_note(self.out))
+            time.sleep(0.3 if self.opts.max_speed else 0.2)   # let the last samples leave before the token goes
+        finally:
+            restore_switch()
+            self.player.close()
+            self.reach.close()
+            for n in self.nodes.values():
+                n.close()
+            for p in self.pubs.values():
+                p.undeclare()
+        p50, p99 = (np.percentile(np.array(self.lags) * 1e3, [50, 99]) if self.lags else (0.0, 0.0))
+        self.out.messages = self.player.released - self._skipped
+        self.out.bytes, self.out.skipped = self._bytes, self._skipped
+        self.out.passes = self.player.passes + (1 if self.player.finished and not self.stop.is_set() else 0)
+        self.out.wall_s, self.out.log_s = wall_s, self.player.position_s - self.opts.start_s
+        self.out.lag_p50_ms, self.out.lag_p99_ms = float(p50), float(p99)
+        return self.out
 
-    rpm = 0.0
-    lags: list[float] = []
-    alone_since: list[float | None] = [None]      # since when no subscriber matched
-    told = [False]                                # ... and that the replay goes on without
-    quit_ = [False]
-
-    def status(state: str, message: str = "") -> None:
-        for n in nodes.values():
-            st = pb.RigStatus(node="replay", state=state, wall_ns=time.time_ns(),
-                              sim_ns=int(round(player.position_s * 1e9)),
-                              lag_s=lags[-1] if lags else 0.0, blocks=player.released, rpm=rpm,
-                              speed_factor=0.0 if opts.max_speed else player.rate, sequence=n.seq,
-                              message=message)
-            n.seq += 1
-            publisher(wire.topic(n.rid, "status"), "rig.v1.RigStatus").put(st.SerializeToString())
-        if on_status is not None:
-            on_status(player, state)
-
-    def blocked() -> str:
-        """Why the replay must wait now, '' when it may go on."""
-        reach.poll(log_line)
-        if reach.uplink.cut_off:
-            return "cut off from the router"
-        if reach.matched:
-            alone_since[0] = None
-            return ""
-        now = clock()
-        if alone_since[0] is None:
-            alone_since[0], told[0] = now, False
-        if now - alone_since[0] < wait_subscribers_s:
-            return "no subscriber"
-        if not told[0]:
-            told[0] = True
-            log_line(f"replay: no subscriber for {wait_subscribers_s:g} s; going on (what reaches nobody is counted)")
-        return ""
-
-    def hold(why: str) -> None:
-        """Wait while the replay reaches nobody (commands still apply), then catch up."""
-        t0, playing = clock(), not player.paused
-        player.pause()
-        log_line(f"replay: {why} at t = {player.position_s:.2f} s; waiting")
-        status("waiting", why)
-        t_st = clock()
-        while (why := blocked()) and not (stop.is_set() or quit_[0]):
-            try:
-                cmd = commands.get(timeout=0.05)
-            except queue.Empty:
-                cmd = None
-            quit_[0] |= cmd is not None and _command(player, cmd, log_line)
-            if clock() - t_st >= status_period_s:
-                t_st = clock()
-                status("waiting", why)
-        out.waits.append(clock() - t0)
-        if stop.is_set() or quit_[0]:
-            return
-        again = catch_up()
-        if playing:
-            player.resume()
-        log_line(f"replay: going on after {out.waits[-1]:.1f} s of waiting{again}")
-
-    def catch_up() -> str:
-        """Ask the recorders of the start what they have of ours; send again what they lack."""
-        if not reach.recorders:
-            return ""
-        answers: dict[str, dict] = {}
-        t_end = clock() + bus.REJOIN_S            # time for them to reconnect too
-        while not answers.keys() >= reach.recorders.keys() and clock() < t_end and not stop.is_set():
-            answers.update(received(session))
-            time.sleep(0.0 if answers.keys() >= reach.recorders.keys() else 0.1)
-        starts, lost = [], 0
-        for r, got in reach.got(answers).items():
-            start, gone = reach.sent.lacking(got, answers[r]["keys"])
-            starts.append(start)
-            lost += gone
-        silent = len(reach.recorders) - len(starts)
-        again = list(reach.sent.kept)[min(starts):] if starts else []
-        for m, _, mark in again:
-            publisher(m.topic, m.schema).put(m.data, attachment=mark)
-        out.resent += len(again)
-        out.lost += lost
-        return (f"; sent again the {len(again)} messages the recorders lacked"
-                + (f", {lost} no longer kept are lost" if lost else "")
-                + (f"; {silent} recorder(s) did not answer" if silent else ""))
-
-    def confirm() -> None:
-        """At the end: wait until the recorders of the start have everything (a wait for
-        the link meanwhile catches up), or have not progressed for ``REJOIN_S``."""
-        if not reach.recorders:
-            return
-        best, t_progress = None, clock()
-        while not (stop.is_set() or quit_[0]):
-            if why := blocked():
-                hold(why)
-                best = None                       # what it had before the wait says nothing now
-                continue
-            answers = received(session)
-            got = reach.got(answers)
-            short = sum(reach.sent.short(g, answers[r]["keys"]) for r, g in got.items())
-            silent = len(reach.recorders) - len(got)
-            if short == silent == 0:
-                return
-            if best is None or (short, silent) < best:
-                best, t_progress = (short, silent), clock()
-            elif clock() - t_progress > bus.REJOIN_S:
-                out.unconfirmed = short
-                log_line(f"replay: after {bus.REJOIN_S:g} s the recorders still lack {short} messages"
-                         + (f" and {silent} did not answer" if silent else "") + "; giving up")
-                return
-            time.sleep(0.1)
-
-    if meta.get("rig_id"):
-        node(str(meta["rig_id"]))
-    n_bytes = skipped = 0
-    t_start = clock()
-    restore_switch = bus.quick_gil_handoff()   # a due message waits less for the reader thread
-    try:
-        # publishers before the clock starts: declaring one costs milliseconds
-        for topic, (schema, enc) in log.topics().items():
-            if enc == "protobuf" and schema and (keep is None or keep(topic)):
-                publisher(topic, schema)
+    def _prepare(self) -> None:
+        """Publishers and nodes before the clock starts (declaring one costs milliseconds),
+        a subscriber waited for, the recorders of the start asked what they have."""
+        for topic, (schema, enc) in self.log.topics().items():
+            if enc == "protobuf" and schema and (self.keep is None or self.keep(topic)):
+                self.publisher(topic, schema)
                 if (rid := rig_id(topic)) is not None:
-                    node(rid)
-        first = player.peek()
+                    self.node(rid)
+        first = self.player.peek()
         if first is not None and (rid := rig_id(first.topic)) is not None:
-            node(rid)
-            if wait_subscribers_s > 0:
-                bus.wait_for_subscribers(publisher(first.topic, first.schema), wait_subscribers_s)
-            if not reach.matched:
-                alone_since[0] = clock() - wait_subscribers_s      # waited already
-        reach.recorders = received(session)
-        status("starting", f"{len(log.paths)} file(s), {log.duration_s:.3f} s")
+            self.node(rid)
+            if self.wait_subscribers_s > 0:
+                bus.wait_for_subscribers(self.publisher(first.topic, first.schema), self.wait_subscribers_s)
+            if not self.reach.matched:
+                self.alone_since = self.clock() - self.wait_subscribers_s      # waited already
+        self.reach.recorders = received(self.session)
+        self.status("starting", f"{len(self.log.paths)} file(s), {self.log.duration_s:.3f} s")
         # the heap of imports (numpy, protobuf, zenoh) out of the collector's way: a full
         # collection walking it took 20-60 ms here, and one came due mid-replay
         gc.collect()
         gc.freeze()
-        player.start()
-        t_start = clock()
-        if paused:
-            player.pause()
-        state = "paused" if paused else "running"
-        status(state)
-        t_status = clock()
+
+    def _loop(self) -> None:
+        """Due messages out, commands applied, waits where the replay reaches nobody."""
+        if self.paused:
+            self.player.pause()
+        state = "paused" if self.paused else "running"
+        self.status(state)
+        t_status = self.clock()
         while True:
-            if stop.is_set():
-                out.reason = stop.reason or "stopped"
+            if self.stop.is_set():
+                self.out.reason = self.stop.reason or "stopped"
                 break
-            while not commands.empty():
-                quit_[0] |= _command(player, commands.get_nowait(), log_line)
-            if quit_[0]:
-                out.reason = "quit"
+            while not self.commands.empty():
+                self.quit |= _command(self.player, self.commands.get_nowait(), self.log_line)
+            if self.quit:
+                self.out.reason = "quit"
                 break
-            if why := blocked():
-                hold(why)
+            if why := self.blocked():
+                self.hold(why)
                 continue
-            now = clock()
-            st = "paused" if player.paused else "running"
-            if st != state or now - t_status >= status_period_s:
+            now = self.clock()
+            st = "paused" if self.player.paused else "running"
+            if st != state or now - t_status >= self.status_period_s:
                 state, t_status = st, now
-                status(state)
-            due = player.next_due()
+                self.status(state)
+            due = self.player.next_due()
             if due is None:
-                confirm()
+                self.confirm()
                 break
             if due > now:
                 if due - now <= SPIN_S:
-                    while clock() < due:          # the last stretch: a timed wait wakes late
+                    while self.clock() < due:          # the last stretch: a timed wait wakes late
                         pass
                     continue
-                wait = min(due - now - SPIN_S, max(0.0, t_status + status_period_s - now), 0.1)
+                wait = min(due - now - SPIN_S, max(0.0, t_status + self.status_period_s - now), 0.1)
                 try:
-                    cmd = commands.get(timeout=wait) if wait > 0 else None
+                    cmd = self.commands.get(timeout=wait) if wait > 0 else None
                 except queue.Empty:
                     cmd = None
-                quit_[0] |= cmd is not None and _command(player, cmd, log_line)
+                self.quit |= cmd is not None and _command(self.player, cmd, self.log_line)
                 continue
-            m = player.pop()
+            m = self.player.pop()
             if m.encoding != "protobuf" or not m.schema:
-                skipped += 1
+                self._skipped += 1
                 continue
             rid = rig_id(m.topic)
-            if rid is not None and rid not in nodes:
-                node(rid)
-            publisher(m.topic, m.schema).put(m.data, attachment=reach.sent.add(m))
-            out.unheard += not reach.matched
-            n_bytes += len(m.data)
-            if not opts.max_speed:
-                lags.append(clock() - player.due(m))
+            if rid is not None and rid not in self.nodes:
+                self.node(rid)
+            self.publisher(m.topic, m.schema).put(m.data, attachment=self.reach.sent.add(m))
+            self.out.unheard += not self.reach.matched
+            self._bytes += len(m.data)
+            if not self.opts.max_speed:
+                self.lags.append(self.clock() - self.player.due(m))
             if m.schema == "rig.v1.Speed":
                 with contextlib.suppress(*wire.DECODE_ERRORS):    # the log's bytes go out as they are
-                    rpm = pb.Speed.FromString(m.data).rpm
-        if stop.is_set() and out.reason == "end of log":
-            out.reason = stop.reason or "stopped"
-        wall_s = clock() - t_start
-        status("finished", out.reason + waits_note(out))
-        time.sleep(0.3 if opts.max_speed else 0.2)   # let the last samples leave before the token goes
-    finally:
-        restore_switch()
-        player.close()
-        reach.close()
-        for n in nodes.values():
-            n.close()
-        for p in pubs.values():
-            p.undeclare()
-    p50, p99 = (np.percentile(np.array(lags) * 1e3, [50, 99]) if lags else (0.0, 0.0))
-    out.messages, out.bytes, out.skipped = player.released - skipped, n_bytes, skipped
-    out.passes = player.passes + (1 if player.finished and not stop.is_set() else 0)
-    out.wall_s, out.log_s = wall_s, player.position_s - opts.start_s
-    out.lag_p50_ms, out.lag_p99_ms = float(p50), float(p99)
-    return out
+                    self.rpm = pb.Speed.FromString(m.data).rpm
+
+    def messages(self):
+        """The log's messages of the replay's window, read ahead on a thread."""
+        return prefetch(lambda: self.log.messages(keep=self.keep, start_ns=self.start_ns, end_ns=self.end_ns))
+
+    def node(self, rid: str) -> _Node:
+        """What the replay declares for rig ``rid`` (once)."""
+        n = self.nodes.get(rid)
+        if n is None:
+            meta = self.meta if self.meta.get("rig_id") == rid else None
+            n = self.nodes[rid] = _Node(self.session, rid, meta, self.commands)
+        return n
+
+    def publisher(self, topic: str, schema: str):
+        """The publisher of ``topic`` (once), watched for its subscribers."""
+        p = self.pubs.get(topic)
+        if p is None:
+            p = self.pubs[topic] = bus.data_publisher(self.session, topic, schema, express=self.express)
+            self.reach.watch(topic, p)
+        return p
+
+    def status(self, state: str, message: str = "") -> None:
+        for n in self.nodes.values():
+            st = pb.RigStatus(node="replay", state=state, wall_ns=time.time_ns(),
+                              sim_ns=int(round(self.player.position_s * 1e9)),
+                              lag_s=self.lags[-1] if self.lags else 0.0, blocks=self.player.released, rpm=self.rpm,
+                              speed_factor=0.0 if self.opts.max_speed else self.player.rate, sequence=n.seq,
+                              message=message)
+            n.seq += 1
+            self.publisher(wire.topic(n.rid, "status"), "rig.v1.RigStatus").put(st.SerializeToString())
+        if self.on_status is not None:
+            self.on_status(self.player, state)
+
+    def blocked(self) -> str:
+        """Why the replay must wait now, '' when it may go on."""
+        self.reach.poll(self.log_line)
+        if self.reach.uplink.cut_off:
+            return "cut off from the router"
+        if self.reach.matched:
+            self.alone_since = None
+            return ""
+        now = self.clock()
+        if self.alone_since is None:
+            self.alone_since, self.told = now, False
+        if now - self.alone_since < self.wait_subscribers_s:
+            return "no subscriber"
+        if not self.told:
+            self.told = True
+            self.log_line(f"replay: no subscriber for {self.wait_subscribers_s:g} s; going on (what reaches nobody is counted)")
+        return ""
+
+    def hold(self, why: str) -> None:
+        """Wait while the replay reaches nobody (commands still apply), then catch up."""
+        t0, playing = self.clock(), not self.player.paused
+        self.player.pause()
+        self.log_line(f"replay: {why} at t = {self.player.position_s:.2f} s; waiting")
+        self.status("waiting", why)
+        t_st = self.clock()
+        while (why := self.blocked()) and not (self.stop.is_set() or self.quit):
+            try:
+                cmd = self.commands.get(timeout=0.05)
+            except queue.Empty:
+                cmd = None
+            self.quit |= cmd is not None and _command(self.player, cmd, self.log_line)
+            if self.clock() - t_st >= self.status_period_s:
+                t_st = self.clock()
+                self.status("waiting", why)
+        self.out.waits.append(self.clock() - t0)
+        if self.stop.is_set() or self.quit:
+            return
+        again = self.catch_up()
+        if playing:
+            self.player.resume()
+        self.log_line(f"replay: going on after {self.out.waits[-1]:.1f} s of waiting{again}")
+
+    def catch_up(self) -> str:
+        """Ask the recorders of the start what they have of ours; send again what they lack."""
+        if not self.reach.recorders:
+            return ""
+        answers: dict[str, dict] = {}
+        t_end = self.clock() + bus.REJOIN_S            # time for them to reconnect too
+        while not answers.keys() >= self.reach.recorders.keys() and self.clock() < t_end and not self.stop.is_set():
+            answers.update(received(self.session))
+            time.sleep(0.0 if answers.keys() >= self.reach.recorders.keys() else 0.1)
+        starts, lost = [], 0
+        for r, got in self.reach.got(answers).items():
+            start, gone = self.reach.sent.lacking(got, answers[r]["keys"])
+            starts.append(start)
+            lost += gone
+        silent = len(self.reach.recorders) - len(starts)
+        again = list(self.reach.sent.kept)[min(starts):] if starts else []
+        for m, _, mark in again:
+            self.publisher(m.topic, m.schema).put(m.data, attachment=mark)
+        self.out.resent += len(again)
+        self.out.lost += lost
+        return (f"; sent again the {len(again)} messages the recorders lacked"
+                + (f", {lost} no longer kept are lost" if lost else "")
+                + (f"; {silent} recorder(s) did not answer" if silent else ""))
+
+    def confirm(self) -> None:
+        """At the end: wait until the recorders of the start have everything (a wait for
+        the link meanwhile catches up), or have not progressed for ``REJOIN_S``."""
+        if not self.reach.recorders:
+            return
+        best, t_progress = None, self.clock()
+        while not (self.stop.is_set() or self.quit):
+            if why := self.blocked():
+                self.hold(why)
+                best = None                       # what it had before the wait says nothing now
+                continue
+            answers = received(self.session)
+            got = self.reach.got(answers)
+            short = sum(self.reach.sent.short(g, answers[r]["keys"]) for r, g in got.items())
+            silent = len(self.reach.recorders) - len(got)
+            if short == silent == 0:
+                return
+            if best is None or (short, silent) < best:
+                best, t_progress = (short, silent), self.clock()
+            elif self.clock() - t_progress > bus.REJOIN_S:
+                self.out.unconfirmed = short
+                self.log_line(f"replay: after {bus.REJOIN_S:g} s the recorders still lack {short} messages"
+                         + (f" and {silent} did not answer" if silent else "") + "; giving up")
+                return
+            time.sleep(0.1)
+
 
 
 def waits_note(s: ReplaySummary) -> str:
