@@ -329,12 +329,15 @@ def rig_id_of(key_expr: str) -> str:
     return parts[1] if len(parts) > 1 and parts[0] == "rig" and "*" not in parts[1] else "any"
 
 
-def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
-           split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 1.0,
-           snapshot_before_s: float | None = None, snapshot_after_s: float | None = None,
-           continuous: bool = True, triggers: queue.Queue | None = None,
-           log=print) -> RecordSummary:
-    """Record until ``stop`` is set or the publishers are gone; always finish the file.
+def record(session, out: Path, **kw) -> RecordSummary:
+    """Record until ``stop`` is set or the publishers are gone (``Recorder``'s keywords);
+    the file is always finished."""
+    return Recorder(session, out, **kw).run()
+
+
+class Recorder:
+    """The recorder node: ``run`` records until ``stop`` is set or the publishers are gone,
+    and always finishes the file.
 
     With ``snapshot_before_s``/``snapshot_after_s`` the recorder also keeps that much in
     memory and writes a snapshot file per trigger (``replay.snapshot``): a put on
@@ -342,62 +345,148 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
     ``rig/<id>/diag/**`` that says detected (``snapshot.alarm_reason``), or an item
     ``(t_ns, reason)`` put on ``triggers`` (the keyboard, a test). ``continuous=False``
     writes the snapshots only."""
-    snap = None
-    if snapshot_before_s is not None or snapshot_after_s is not None:
-        snap = SnapshotRecorder(out, before_s=snapshot_before_s or 0.0, after_s=snapshot_after_s or 0.0, log=log)
-    writer = (LogWriter(out, split_bytes=split_bytes, split_s=split_s, flush_s=flush_s, overwrite=False)
-              if continuous else None)
-    if writer is not None and writer.files[0] != Path(out):
-        log(f"record: {out} exists (an earlier run); recording into {writer.files[0]}")
-    summary = RecordSummary(files=writer.files if writer else [], snapshots=snap.files if snap else [])
-    tracker = SequenceTracker()
-    guard, gaps = SourceGuard(), GapLog()
-    said_second: set[tuple[str, bytes]] = set()   # (rig, source) already reported
-    publishers: dict[str, bool] = {}      # liveliness key → alive
-    finished: set[tuple[str, str]] = set()  # (rig id, node) whose own status said "finished"
-    metas = MetaFetcher(session, log)
-    triggers = triggers if triggers is not None else queue.Queue()
-    rid = rig_id_of(key_expr)
-    rig_keys = f"rig/{'*' if rid == 'any' else rid}"
 
-    def on_live(key: str, alive: bool) -> None:
+    def __init__(self, session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
+                 split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 1.0,
+                 snapshot_before_s: float | None = None, snapshot_after_s: float | None = None,
+                 continuous: bool = True, triggers: queue.Queue | None = None, log=print):
+        self.session, self.key_expr, self.stop, self.log = session, key_expr, stop, log
+        self.triggers = triggers if triggers is not None else queue.Queue()
+        self.snap = None
+        if snapshot_before_s is not None or snapshot_after_s is not None:
+            self.snap = SnapshotRecorder(out, before_s=snapshot_before_s or 0.0, after_s=snapshot_after_s or 0.0,
+                                         log=log)
+        self.writer = (LogWriter(out, split_bytes=split_bytes, split_s=split_s, flush_s=flush_s, overwrite=False)
+                       if continuous else None)
+        if self.writer is not None and self.writer.files[0] != Path(out):
+            self.log(f"record: {out} exists (an earlier run); recording into {self.writer.files[0]}")
+        self.summary = RecordSummary(files=self.writer.files if self.writer else [],
+                                     snapshots=self.snap.files if self.snap else [])
+        self.tracker = SequenceTracker()
+        self.guard, self.gaps = SourceGuard(), GapLog()
+        self.said_second: set[tuple[str, bytes]] = set()   # (rig, source) already reported
+        self.publishers: dict[str, bool] = {}      # liveliness key → alive
+        self.finished: set[tuple[str, str]] = set()  # (rig id, node) whose own status said "finished"
+        self.metas = MetaFetcher(self.session, self.log)
+        self.rid = rig_id_of(self.key_expr)
+        self.rig_keys = f"rig/{'*' if self.rid == 'any' else self.rid}"
+
+        self.inbox = bus.Inbox(self.session, self.key_expr)
+        self.watch = bus.watch_liveliness(self.session, "rig/*/node/*", self.on_live)
+        self.listeners = [bus.listen(self.session, f"{self.rig_keys}/control/snapshot", self.on_control),
+                          bus.listen(self.session, f"{self.rig_keys}/diag/**", self.on_diag)] if self.snap else []
+        self.tok = bus.token(self.session, f"rig/{self.rid}/node/recorder")
+        self.received: dict[str, int] = {}         # per topic: messages of the publishers (not control, not replay status)
+        self.received_key = RECEIVED_KEY.format(rid=self.rid)
+        self.asks_queryable, self.asks = bus.serve_later(self.session, self.received_key)
+        self.me = {"id": str(self.session.zid()), "keys": self.key_expr}
+        self.routes: dict[tuple[str, str | None], _Route | None] = {}
+        self.uplink, self.links = bus.Uplink(), bus.RouterLinks(self.session)
+        self.t_quiet = None
+        # the heap of imports out of the collector's way: a full collection walking it held the
+        # GIL for 20-70 ms here, and the receive times are taken under the GIL (bus.Inbox)
+        gc.collect()
+        gc.freeze()
+
+        # every topic of each rig it records (not a few of them): a rig's replayed messages are one stream
+        self.order = ReplayOrder(by_rig=self.key_expr in ("rig/**", "rig/*/**", f"rig/{self.rid}/**"))
+
+    def run(self) -> RecordSummary:
+        """Take the inbox in batches and write them until stopped; the summary."""
+        restore_switch = bus.quick_gil_handoff()   # zenoh's thread stamps arrivals while this one writes
+        try:
+            while True:
+                self.add_metadata(self.metas.ready())
+                while self.snap is not None and not self.triggers.empty():
+                    self.snap.trigger(*self.triggers.get_nowait())
+                batch = self.inbox.get_batch(0.1)
+                now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
+                if line := self.gaps.due(now):
+                    self.log(line)
+                for t_change, n_routers in self.links.changes():
+                    change = self.uplink.update(n_routers, t_change)
+                    if change == "lost":
+                        self.log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
+                    elif change == "back":
+                        self.log(f"record: back on the router after {self.uplink.outages[-1]:.1f} s")
+                if late := self.order.due(now):
+                    self.log(f"record: a replay did not send again within {self.order.hold_s:g} s what it lost; "
+                        f"{len(late)} of its messages that waited for it are written past the hole")
+                    if not self._write(late):
+                        break
+                if not batch:
+                    while self.asks:                         # the inbox is empty: everything that came is counted
+                        bus.answer(self.asks.popleft(), self.received_key, json.dumps({**self.me, "received": self.received}).encode())
+                    if self.writer is not None:
+                        self.writer.tick()
+                    if self.snap is not None:
+                        self.snap.poll(time.time_ns())
+                    gone = self.uplink.left(list(self.publishers.values()), now)
+                    done = bool(self.publishers) and all(_node_of(k) in self.finished for k in self.publishers)
+                    if self.stop.is_set() or gone or done:
+                        # drain what is still in flight, then finish
+                        self.t_quiet = self.t_quiet or time.monotonic()
+                        if self.stop.is_set() or time.monotonic() - self.t_quiet > 0.3:
+                            self.summary.reason = self.stop.reason or ("publishers finished" if done else
+                                                             "publishers left the network")
+                            if rest := self.order.release_all():
+                                self.log(f"record: {len(rest)} replayed messages still waited for what the replay "
+                                    "lost before them; written past the hole")
+                                self._write(rest)
+                            break
+                    continue
+                self.t_quiet = None
+                if not self._write(self.in_order(batch, now)):
+                    break
+        finally:
+            restore_switch()
+            try:
+                self.add_metadata(self.metas.close())
+            except OSError:
+                pass                       # the file is beyond writing: the reason is said below
+            if self.writer is not None:
+                try:
+                    self.writer.close()
+                except OSError as e:       # no room for the summary: the chunks are on disk (recover)
+                    self.summary.reason += f"; could not finish the file ({e.strerror or e}): use rig recover"
+            if self.snap is not None:
+                self.snap.close()
+            self.inbox.close()
+            self.asks_queryable.undeclare()
+            self.watch.undeclare()
+            for sub in self.listeners:
+                sub.undeclare()
+            self.tok.undeclare()
+            self.links.close()
+        if line := self.gaps.due(time.monotonic(), final=True):
+            self.log(line)
+        self.summary.missing = dict(self.tracker.missing)
+        self.summary.missing_samples = dict(self.tracker.missing_samples)
+        self.summary.outages = list(self.uplink.outages)
+        self.summary.copies = self.order.copies
+        return self.summary
+
+    def on_live(self, key: str, alive: bool) -> None:
+        """A node's liveliness token came or went: the publishers' are watched."""
         node = key.rsplit("/", 1)[-1]
         if node in ("rig", "replay"):
-            publishers[key] = alive
+            self.publishers[key] = alive
 
-    def on_control(key: str, payload: bytes) -> None:
-        triggers.put((time.time_ns(), payload.decode("utf-8", "replace").strip() or f"trigger on {key}"))
+    def on_control(self, key: str, payload: bytes) -> None:
+        """A snapshot trigger on the control key (its payload the reason)."""
+        self.triggers.put((time.time_ns(), payload.decode("utf-8", "replace").strip() or f"trigger on {key}"))
 
-    def on_diag(key: str, payload: bytes) -> None:
+    def on_diag(self, key: str, payload: bytes) -> None:
+        """A diagnostic report that says detected triggers a snapshot."""
         reason = alarm_reason(key, payload)
         if reason is not None:
-            triggers.put((time.time_ns(), reason))
+            self.triggers.put((time.time_ns(), reason))
 
-    inbox = bus.Inbox(session, key_expr)
-    watch = bus.watch_liveliness(session, "rig/*/node/*", on_live)
-    listeners = [bus.listen(session, f"{rig_keys}/control/snapshot", on_control),
-                 bus.listen(session, f"{rig_keys}/diag/**", on_diag)] if snap else []
-    tok = bus.token(session, f"rig/{rid}/node/recorder")
-    received: dict[str, int] = {}         # per topic: messages of the publishers (not control, not replay status)
-    received_key = RECEIVED_KEY.format(rid=rid)
-    asks_queryable, asks = bus.serve_later(session, received_key)
-    me = {"id": str(session.zid()), "keys": key_expr}
-    routes: dict[tuple[str, str | None], _Route | None] = {}
-    uplink, links = bus.Uplink(), bus.RouterLinks(session)
-    t_quiet = None
-    # the heap of imports out of the collector's way: a full collection walking it held the
-    # GIL for 20-70 ms here, and the receive times are taken under the GIL (bus.Inbox)
-    gc.collect()
-    gc.freeze()
-
-    # every topic of each rig it records (not a few of them): a rig's replayed messages are one stream
-    order = ReplayOrder(by_rig=key_expr in ("rig/**", "rig/*/**", f"rig/{rid}/**"))
-
-    def in_order(batch: list, now: float) -> list:
+    def in_order(self, batch: list, now: float) -> list:
         """The batch with replayed messages put in their replay's order (some wait)."""
         if all(item[4] is None for item in batch):      # live: nothing is a replay's
             return batch
-        out, mark_of, take = [], wire.replay_number, order.take
+        out, mark_of, take = [], wire.replay_number, self.order.take
         for item in batch:
             mark = mark_of(item[4])
             if mark is None:
@@ -406,147 +495,76 @@ def record(session, out: Path, *, key_expr: str = "rig/**", stop: bus.StopFlag,
                 out += take(*mark, item, now)
         return out
 
-    def take(batch: list) -> bool:
+    def _write(self, batch: list) -> bool:
         """Write a batch of samples; False when writing failed (the reason is said)."""
         now = time.monotonic()
         for key, schema, data, recv_ns, att in batch:
-            route = routes.get((key, schema), _UNSEEN)
+            route = self.routes.get((key, schema), _UNSEEN)
             if route is _UNSEEN:
                 route = _route(key, schema)
-                if len(routes) < 10_000:              # keys are few; a flood of new ones is not kept
-                    routes[(key, schema)] = route
+                if len(self.routes) < 10_000:              # keys are few; a flood of new ones is not kept
+                    self.routes[(key, schema)] = route
             if route is _CONTROL:
                 continue                              # commands to nodes, not data
-            if key not in received and len(received) >= MAX_TOPICS:
-                summary.skipped += 1                  # a flood of new topics: not kept
+            if key not in self.received and len(self.received) >= MAX_TOPICS:
+                self.summary.skipped += 1                  # a flood of new topics: not kept
                 continue
-            received[key] = received.get(key, 0) + 1
+            self.received[key] = self.received.get(key, 0) + 1
             if route is None:
-                summary.skipped += 1
+                self.summary.skipped += 1
                 continue
             try:
                 msg = route.cls.FromString(data)
             except wire.DECODE_ERRORS:
-                summary.skipped += 1
+                self.summary.skipped += 1
                 continue
             if route.status and msg.node == "replay":
-                received[key] -= 1                    # the replay's own word, not the log's
-                summary.replay_status += 1
+                self.received[key] -= 1                    # the replay's own word, not the log's
+                self.summary.replay_status += 1
                 if msg.state == "finished":
-                    finished.add((route.rig, "replay"))
+                    self.finished.add((route.rig, "replay"))
                 continue
             source = wire.source_of(att)
-            admitted, handed_over = guard.admit(key, source, now)
+            admitted, handed_over = self.guard.admit(key, source, now)
             if not admitted:                          # a second publisher under this rig id
-                received[key] -= 1
-                summary.second_source += 1
-                if (route.rig, source) not in said_second:
-                    said_second.add((route.rig, source))
-                    log(f"record: a second publisher sends as rig/{route.rig}/ (another rig run or replay with the "
+                self.received[key] -= 1
+                self.summary.second_source += 1
+                if (route.rig, source) not in self.said_second:
+                    self.said_second.add((route.rig, source))
+                    self.log(f"record: a second publisher sends as rig/{route.rig}/ (another rig run or replay with the "
                         f"same rig.id); its messages are not recorded, only counted")
                 continue
             if handed_over:
-                tracker.restart(key)
-            metas.ask(route.rig)
+                self.tracker.restart(key)
+            self.metas.ask(route.rig)
             publish_ns, seq = route.stamp(msg)
             block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if route.samples else None
-            gap = tracker.observe(key, seq, block)
-            if gap and (line := gaps.note(key, gap, seq, tracker.gap_samples if block else None, now)):
-                log(line)
-            if writer is not None:
+            gap = self.tracker.observe(key, seq, block)
+            if gap and (line := self.gaps.note(key, gap, seq, self.tracker.gap_samples if block else None, now)):
+                self.log(line)
+            if self.writer is not None:
                 try:
-                    writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
+                    self.writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
                 except OSError as e:
                     what = "disk full" if e.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
-                    summary.reason = f"{what}: {e.strerror or e} after {summary.messages} messages"
-                    log(f"record: {summary.reason}; stopping, the file keeps what was written")
+                    self.summary.reason = f"{what}: {e.strerror or e} after {self.summary.messages} messages"
+                    self.log(f"record: {self.summary.reason}; stopping, the file keeps what was written")
                     return False
-            if snap is not None:
-                snap.add(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
-            summary.messages += 1
-            summary.bytes += len(data)
+            if self.snap is not None:
+                self.snap.add(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
+            self.summary.messages += 1
+            self.summary.bytes += len(data)
             if route.status and msg.state == "finished":
-                finished.add((route.rig, msg.node or "rig"))
+                self.finished.add((route.rig, msg.node or "rig"))
         return True
 
-    def add_metadata(records) -> None:
+    def add_metadata(self, records) -> None:
+        """The rigs' meta records into the file and the snapshots."""
         for record_ in records:
-            for w in (writer, snap):
+            for w in (self.writer, self.snap):
                 if w is not None:
                     w.add_metadata(*record_)
 
-    restore_switch = bus.quick_gil_handoff()   # zenoh's thread stamps arrivals while this one writes
-    try:
-        while True:
-            add_metadata(metas.ready())
-            while snap is not None and not triggers.empty():
-                snap.trigger(*triggers.get_nowait())
-            batch = inbox.get_batch(0.1)
-            now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
-            if line := gaps.due(now):
-                log(line)
-            for t_change, n_routers in links.changes():
-                change = uplink.update(n_routers, t_change)
-                if change == "lost":
-                    log("record: cut off from the router; the file stays open, waiting for zenoh to reconnect")
-                elif change == "back":
-                    log(f"record: back on the router after {uplink.outages[-1]:.1f} s")
-            if late := order.due(now):
-                log(f"record: a replay did not send again within {order.hold_s:g} s what it lost; "
-                    f"{len(late)} of its messages that waited for it are written past the hole")
-                if not take(late):
-                    break
-            if not batch:
-                while asks:                         # the inbox is empty: everything that came is counted
-                    bus.answer(asks.popleft(), received_key, json.dumps({**me, "received": received}).encode())
-                if writer is not None:
-                    writer.tick()
-                if snap is not None:
-                    snap.poll(time.time_ns())
-                gone = uplink.left(list(publishers.values()), now)
-                done = bool(publishers) and all(_node_of(k) in finished for k in publishers)
-                if stop.is_set() or gone or done:
-                    # drain what is still in flight, then finish
-                    t_quiet = t_quiet or time.monotonic()
-                    if stop.is_set() or time.monotonic() - t_quiet > 0.3:
-                        summary.reason = stop.reason or ("publishers finished" if done else
-                                                         "publishers left the network")
-                        if rest := order.release_all():
-                            log(f"record: {len(rest)} replayed messages still waited for what the replay "
-                                "lost before them; written past the hole")
-                            take(rest)
-                        break
-                continue
-            t_quiet = None
-            if not take(in_order(batch, now)):
-                break
-    finally:
-        restore_switch()
-        try:
-            add_metadata(metas.close())
-        except OSError:
-            pass                       # the file is beyond writing: the reason is said below
-        if writer is not None:
-            try:
-                writer.close()
-            except OSError as e:       # no room for the summary: the chunks are on disk (recover)
-                summary.reason += f"; could not finish the file ({e.strerror or e}): use rig recover"
-        if snap is not None:
-            snap.close()
-        inbox.close()
-        asks_queryable.undeclare()
-        watch.undeclare()
-        for sub in listeners:
-            sub.undeclare()
-        tok.undeclare()
-        links.close()
-    if line := gaps.due(time.monotonic(), final=True):
-        log(line)
-    summary.missing = dict(tracker.missing)
-    summary.missing_samples = dict(tracker.missing_samples)
-    summary.outages = list(uplink.outages)
-    summary.copies = order.copies
-    return summary
 
 
 @dataclass(frozen=True)
