@@ -58,6 +58,18 @@ def output_path(path: str | None, flag: str) -> Path | None:
     return p
 
 
+def output_dir(path: str | Path, flag: str) -> Path:
+    """A directory to write into, made when it is not there (its parent must be);
+    InputError naming ``flag``."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{flag}: '{path}' is not a directory")
+    if not p.parent.is_dir():
+        raise InputError(f"{flag}: directory does not exist for '{path}'")
+    p.mkdir(exist_ok=True)
+    return p
+
+
 def json_safe(v):
     """``v`` as plain JSON values: non-finite floats become null, numpy scalars Python's."""
     if isinstance(v, dict):

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.diagnostics import dsp
 from rig.cli import main
+from rig.diagnostics import dsp
+from rig.diagnostics.analysis import analyse_channel
 from rig.diagnostics.detect import DetectParams
-from rig.diagnostics.analysis import analyse_channel, speed_and_angle
+from rig.diagnostics.dsp import speed_and_angle
 from rig.diagnostics.loaders import load_channels
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,7 +107,7 @@ def test_load_npz_rpm_or_keyphasor_and_csv_agree(tmp_path, record):
     chans2, fs2, rpm2, kp2, _ = load_channels(_write_npz(tmp_path / "b.npz", record, keyphasor=True),
                                               ["fm"])
     assert list(chans2) == ["fm"] and rpm2 is None and len(kp2) > 1000
-    f_r, ang = speed_and_angle(len(t), fs2, rpm2, kp2)
+    f_r, ang = speed_and_angle(np.arange(len(t)) / fs2, fs2, rpm2, kp2)
     mid = slice(len(t) // 10, -len(t) // 10)
     assert np.allclose(f_r[mid], r[mid] / 60, rtol=1e-3)
     csv = tmp_path / "c.csv"

@@ -83,16 +83,11 @@ class RunData:
         return self.t0_s + np.arange(self.n) / self.fs_hz
 
     def speed_and_angle(self) -> tuple[np.ndarray, np.ndarray]:
-        """f_r (Hz) and shaft angle (rad) per sample: from the keyphasor (missed pulses filled
-        in by rig.diagnostics.dsp.clean_pulses) when it has pulses over the record, else from ``rpm``."""
+        """f_r (Hz) and shaft angle (rad) per sample, by rig.diagnostics.dsp.speed_and_angle's
+        rule (the keyphasor where it covers the record, else ``rpm``)."""
         if "_speed" not in self.__dict__:
-            t = self.times_s()
-            kp = np.asarray(self.keyphasor_s, float)
-            if len(kp) >= 4 and kp[0] <= t[0] + 0.1 and kp[-1] >= t[-1] - 0.1:
-                self._speed = (dsp.tach_to_rpm(kp, t) / 60.0, dsp.shaft_angle(kp, t))
-            else:
-                rpm = np.asarray(self.rpm, float)
-                self._speed = (rpm / 60.0, dsp.angle_from_rpm(rpm, self.fs_hz))
+            self._speed = dsp.speed_and_angle(self.times_s(), self.fs_hz, np.asarray(self.rpm, float),
+                                              self.keyphasor_s)
         return self._speed
 
     def windows(self, window_s: float) -> Iterator[tuple[int, int, float]]:

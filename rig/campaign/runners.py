@@ -20,6 +20,7 @@ from rig.campaign.scoring import score
 from rig.campaign.spec import SPEC_VERSION, CampaignSpec, Task, load_spec, tasks
 from rig.config import is_loopback
 from rig.errors import InputError, input_message
+from rig.files import output_dir
 from rig.source.scenario import parse_scenario, source_for
 
 
@@ -184,12 +185,7 @@ def _dask(todo: list[Task], workers: int, scheduler: str | None,
 
 def prepare_dir(spec: CampaignSpec, out: Path, cfg: dict) -> Path:
     """DIR for ``spec``: created, or the same campaign's to resume (refused otherwise)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out '{out}' is not a directory")
-    if not out.parent.is_dir():
-        raise InputError(f"--out: directory does not exist for '{out}'")
-    out.mkdir(exist_ok=True)
+    out = output_dir(out, "--out")
     (out / "runs").mkdir(exist_ok=True)
     head = out / "campaign.json"
     cfg_hash = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]

@@ -20,15 +20,6 @@ from rig.diagnostics.loaders import load_channels
 from rig.diagnostics.tracks import SteadyAverage
 
 
-def speed_and_angle(n: int, fs: float, rpm, keyphasor_s) -> tuple[np.ndarray, np.ndarray]:
-    """Shaft frequency (Hz) and angle (rad) per sample: from the keyphasor when there is
-    one (phase referenced to its pulses), else from the rpm signal."""
-    if keyphasor_s is not None:
-        t = np.arange(n) / fs
-        return dsp.tach_to_rpm(keyphasor_s, t) / 60.0, dsp.shaft_angle(keyphasor_s, t)
-    return np.asarray(rpm, np.float32) / np.float32(60.0), dsp.angle_from_rpm(rpm, fs)
-
-
 class ChannelAnalysis(NamedTuple):
     """One channel analysed on its own (:func:`analyse_channel`): its windows in time order
     (each at the f_M found: ``rig.diagnostics.lines.RunLines.window_result``), the speed-locked orders
@@ -339,7 +330,7 @@ def diagnose_arrays(chans: dict, fs: float, rpm, keyphasor_s, meta: dict, *, win
     if window_s * fs > n:
         raise ValueError(f"{meta.get('file', 'data')}: --window {window_s:g} s is longer than "
                          f"the data ({n / fs:g} s)")
-    f_r, angle = speed_and_angle(n, fs, rpm, keyphasor_s)
+    f_r, angle = dsp.speed_and_angle(np.arange(n) / fs, fs, rpm, keyphasor_s)
     r = analyse_run(chans, fs, f_r, angle, window_s=window_s, params=params, f_m_hz=f_m_hz, workers=workers)
     results, summary = r["windows"], r["summary"]
     units = meta.get("units") or {}

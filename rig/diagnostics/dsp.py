@@ -315,6 +315,24 @@ def angle_from_rpm(rpm, fs: float) -> np.ndarray:
     return out
 
 
+def speed_and_angle(t_s, fs: float, rpm=None, keyphasor_s=None) -> tuple[np.ndarray, np.ndarray]:
+    """Shaft frequency (Hz) and angle (rad) at the sample times ``t_s`` (s, the keyphasor's
+    clock): the one rule of the offline analysis, the campaign detectors and the live
+    analyser. From the keyphasor when its pulses cover the record (a pulse within one
+    revolution of either end; the angle then counts from the pulses), else from the speed
+    signal ``rpm`` per sample (its integral, 0 at the first sample); with no speed signal,
+    from whatever pulses there are."""
+    t = np.asarray(t_s, float)
+    kp = None if keyphasor_s is None else np.asarray(keyphasor_s, float).reshape(-1)
+    if kp is not None and len(kp) >= 2:
+        rev = float(np.median(np.diff(kp)))
+        if rpm is None or (len(t) and kp[0] <= t[0] + rev and kp[-1] >= t[-1] - rev):
+            return tach_to_rpm(kp, t) / 60.0, shaft_angle(kp, t)
+    if rpm is None:
+        raise ValueError("speed_and_angle: no speed signal and fewer than two keyphasor pulses")
+    return np.asarray(rpm, np.float32) / np.float32(60.0), angle_from_rpm(rpm, fs)
+
+
 # ---------------------------------------------------------------- orders
 
 def order_track(x, fs: float, angle_rad, *, samples_per_rev: int = 64

@@ -22,7 +22,7 @@ from rig import wire_pb2 as pb
 from rig.bus import wire
 from rig.diagnostics import detect
 from rig.diagnostics.detect import DetectParams
-from rig.diagnostics.dsp import shaft_angle
+from rig.diagnostics.dsp import speed_and_angle
 from rig.diagnostics.lines import RunLines
 from rig.diagnostics.tracks import SteadyAverage
 
@@ -177,12 +177,10 @@ class LiveAnalyzer:
         rpm = np.interp(t_ns, sp[:, 0], sp[:, 1])
         if not np.all(rpm > 1.0) or np.isnan(x).any():
             return None
-        pulses = np.array([p for p in self.pulses if t_start_ns - 2e9 <= p <= t_end_ns + 2e9], float)
-        angle = None
-        if len(pulses) >= 3 and pulses[0] <= t_start_ns and pulses[-1] >= t_end_ns:
-            angle = shaft_angle((pulses - t_start_ns) / 1e9, (t_ns - t_start_ns) / 1e9)
+        pulses = np.unique([p for p in self.pulses if t_start_ns - 2e9 <= p <= t_end_ns + 2e9])   # sorted, once each
         try:
-            r = self._window(name, c, x, rpm / 60.0, angle, t_start_ns, t_end_ns)
+            f_r, angle = speed_and_angle((t_ns - t_start_ns) / 1e9, c.fs, rpm, (pulses - t_start_ns) / 1e9)
+            r = self._window(name, c, x, f_r, angle, t_start_ns, t_end_ns)
         except ValueError:          # a window the detector cannot take (too short, ...)
             self.skipped += 1
             return None

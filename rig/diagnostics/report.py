@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
-from rig.diagnostics.analysis import bearing_orders, crb_defect_orders, diagnose_arrays, speed_and_angle
+import numpy as np
+
+from rig.diagnostics import dsp
+from rig.diagnostics.analysis import bearing_orders, crb_defect_orders, diagnose_arrays
 from rig.diagnostics.detect import DetectParams
 from rig.diagnostics.loaders import load_channels
 from rig.errors import InputError
-from rig.files import json_safe, output_path
+from rig.files import json_safe, output_dir, output_path
 
 
 def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: float = 1.0,
@@ -27,7 +29,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
         if f_m_hz is not None and not (math.isfinite(f_m_hz) and f_m_hz > 0):
             raise ValueError(f"--f-m must be > 0 Hz (got {f_m_hz})")
         json_path = output_path(json_out, "--json")
-        plot_dir = _out_dir(plots_dir) if plots_dir else (json_path.parent if json_path else None)
+        plot_dir = output_dir(plots_dir, "--plots") if plots_dir else (json_path.parent if json_path else None)
         data = load_channels(file, channels)
         rig_cfg = data[4].get("config") if isinstance(data[4].get("config"), dict) else cfg
         doc = diagnose_arrays(*data, window_s=window_s, params=params, f_m_hz=f_m_hz,
@@ -42,7 +44,7 @@ def command(cfg: dict, file: str, *, json_out: str | None = None, window_s: floa
         from rig.diagnostics.plots import diagnose_plots
 
         chans, fs, rpm, kp, _ = data
-        f_r, _ = speed_and_angle(len(next(iter(chans.values()))), fs, rpm, kp)
+        f_r, _ = dsp.speed_and_angle(np.arange(len(next(iter(chans.values())))) / fs, fs, rpm, kp)
         stem = json_path.stem if json_path is not None else None
         for p in diagnose_plots(doc, chans, fs, f_r * 60.0, plot_dir, stem=stem):
             print(f"wrote {p}")
@@ -77,16 +79,6 @@ def _params(cfg: dict, band: str | None, locked: str | None, pfa: float | None) 
         flag = {"band_hz": "--band", "pfa": "--pfa", "locked_orders": "--locked-orders"}
         field = str(e).split()[0]
         raise ValueError(f"{flag.get(field, field)}: {e}") from None
-
-
-def _out_dir(path: str) -> Path:
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"--plots: '{path}' is not a directory")
-    if not p.parent.is_dir():
-        raise ValueError(f"--plots: directory does not exist for '{path}'")
-    p.mkdir(exist_ok=True)
-    return p
 
 
 def with_unit(v, unit: str) -> str:
