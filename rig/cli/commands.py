@@ -1,64 +1,17 @@
-"""The `rig` commands: parse nothing, print a summary, write files. Numerics live in sim/."""
+"""``rig modal`` and ``rig simulate`` (with a scenario, to NPZ or MCAP): run the model, print a
+summary, write files. Numerics live in sim/."""
 
 from __future__ import annotations
 
 import json
-import shlex
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from rig.cli.terminal import progress, quoted, run_line, say
 from rig.errors import InputError
-
-
-def quoted(path: str | Path) -> str:
-    """A path as a shell would need it typed (quoted when it holds spaces or the like), so
-    that a printed "wrote ..." can be pasted into the next command."""
-    return shlex.quote(str(path))
-
-
-def _progress(label: str):
-    """A progress bar on stderr: ``show(frac, done_s)`` with the fraction done and, for the
-    speed figure, the simulated seconds done (settle included). Its clock starts at the
-    first call, when the timed work starts (after any compilation)."""
-    t0: list[float] = []
-    tty = sys.stderr.isatty()
-    last = [-1.0]
-
-    def show(frac: float, done_s: float | None = None) -> None:
-        if not t0:
-            t0.append(time.perf_counter())
-        pct = int(frac * 100)
-        if pct == last[0] or (not tty and pct < 100 and pct - last[0] < 10):
-            return
-        last[0] = pct
-        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        wall = time.perf_counter() - t0[0]
-        extra = f"  {done_s / wall:5.1f}x real time" if done_s and wall > 0 else ""
-        end = "\n" if (pct >= 100 or not tty) else ""
-        print(f"\r{label} [{bar}] {pct:3d}%{extra}", end=end, file=sys.stderr, flush=True)
-
-    return show
-
-
-def run_line(duration_s: float, settle_s: float, fs_hz: float, wall_s: float, *, events: int | None = None,
-             contact: float | None = None) -> str:
-    """The summary of an offline run, the same for every output: what was simulated, at
-    which step rate, and how fast (simulated seconds, settle included, per wall second of
-    the run, compilation left out: the progress bar's figure)."""
-    line = (f"run: {duration_s:g} s + {settle_s:g} s settle simulated at {fs_hz:g} Hz in {wall_s:.2f} s"
-            f" ({(duration_s + settle_s) / max(wall_s, 1e-9):.1f}x real time)")
-    if events is not None:
-        line += f", {events} contact events"
-    if contact is not None:
-        line += f", contact {100 * contact:.0f} % of the time"
-    return line
-
-
-def say(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
 
 
 def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = None,
@@ -98,7 +51,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     profile = Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
     settle = float(cfg["sim"]["settle"])
     if out.suffix.lower() == ".mcap":
-        show = _progress("simulate")
+        show = progress("simulate")
         r = simulate_to_mcap(cfg, profile, out, rig_id=rig_id, progress=lambda f: show(f, settle + f * duration))
         show(1.0, settle + duration)
         print(run_line(duration, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
@@ -110,7 +63,7 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
     fs_used = float(fs or cfg["sim"]["fs"])
     check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
     compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
-    show = _progress("simulate")
+    show = progress("simulate")
     show(0.0, 0.0)
     res = sim.run(profile, fs=fs, settle=settle, progress=lambda f: show(f, settle + f * duration))
     data = res.to_npz_dict()
@@ -159,7 +112,7 @@ def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ram
     rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
     settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
     if Path(out).suffix.lower() == ".mcap":
-        show = _progress("simulate")
+        show = progress("simulate")
         r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
                              progress=lambda f: show(f, settle + f * duration_s),
                              fault_seed=int(rig["daq"]["seed"]), scenario=sc.to_dict())
@@ -178,7 +131,7 @@ def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ram
     check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
     compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
     block = max(1, int(round(float(rig["run"]["block_s"]) * fs_used)))
-    show = _progress("simulate")
+    show = progress("simulate")
     show(0.0, 0.0)
     t0 = time.perf_counter()
     parts = []

@@ -13,7 +13,7 @@ from rig.errors import InputError
 def export(files: list[Path], *, out: Path, fmt: str, channels: list[str] | None, raw: bool) -> int:
     from replay.export import export as export_log
 
-    from rig.cli.commands import quoted
+    from rig.cli.terminal import quoted
 
     t0 = time.perf_counter()
     grid, damaged = export_log(files, out, fmt=fmt, channels=channels, engineering=not raw)
@@ -31,7 +31,7 @@ def recover(src: Path, dst: Path) -> int:
     an existing ``dst`` untouched)."""
     from replay.recover import recover as recover_log
 
-    from rig.cli.commands import quoted
+    from rig.cli.terminal import quoted
 
     if dst.exists() and dst.resolve() == src.resolve():
         recover_log(src, dst)                 # its refusal, in its words (OUT is IN)

@@ -17,7 +17,7 @@ import numpy as np
 from rig import bus
 from rig.bus import wire
 from rig.bus.stop import exit_code, stop_on_signals
-from rig.cli.commands import quoted
+from rig.cli.terminal import quoted
 from rig.errors import InputError
 from rig.source.simulated import RigSource, compile_kernels
 from sim.simulate import Profile

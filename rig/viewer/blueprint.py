@@ -3,10 +3,10 @@ a tab per family of plots, each 2D view bounded to its canvas."""
 
 from __future__ import annotations
 
-import rerun.blueprint as rrb  # noqa: E402
+import rerun.blueprint as rrb
 
-from rig.bus import wire  # noqa: E402
-from rig.viewer.axes import Axes2D  # noqa: E402
+from rig.bus import wire
+from rig.viewer.axes import Axes2D
 from rig.viewer.axes import BODE_AMP, BODE_PHASE, ORBIT_AX, TIMEBASE_AX, WIDE_AX
 from rig.viewer.state import STATIONS, TIMELINE, ViewOptions
 

@@ -10,8 +10,8 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
-from rig.bus import wire  # noqa: E402
-from rig.viewer import data as vd  # noqa: E402
+from rig.bus import wire
+from rig.viewer import data as vd
 from rig.viewer.app import RigViewer
 from rig.viewer.sink import Sink, default_mode, open_sink
 from rig.viewer.state import ViewOptions, rss_mb

@@ -16,7 +16,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-import rerun as rr  # noqa: E402
+import rerun as rr
 
 from rig.errors import InputError
 from rig.viewer.blueprint import blueprint
