@@ -6,10 +6,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import tempfile
 from pathlib import Path
-
-import numpy as np
 
 from rig.errors import InputError
 
@@ -17,6 +14,8 @@ from rig.errors import InputError
 def temporary_beside(path: Path, suffix: str = ".tmp") -> Path:
     """A new empty file in ``path``'s directory, of a name nobody can guess or have planted
     (``mkstemp``: created exclusively), with the mode ``path`` has or a new file would get."""
+    import tempfile      # here: the CLI's start imports this module for output_path
+
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     os.close(fd)
     try:
@@ -72,14 +71,19 @@ def output_dir(path: str | Path, flag: str) -> Path:
 
 def json_safe(v):
     """``v`` as plain JSON values: non-finite floats become null, numpy scalars Python's."""
-    if isinstance(v, dict):
-        return {k: json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [json_safe(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
+    import numpy as np     # here, not at the top: the CLI's start (rig --help) imports this module
+
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(y) for k, y in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(y) for y in x]
+        if isinstance(x, (float, np.floating)):
+            return float(x) if math.isfinite(x) else None
+        if isinstance(x, np.integer):
+            return int(x)
+        if isinstance(x, np.bool_):
+            return bool(x)
+        return x
+
+    return clean(v)
