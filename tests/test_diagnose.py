@@ -10,10 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig import dsp
 from rig.cli import main
-from rig.detect import DetectParams
-from rig.diagnose import analyse_channel, load_channels, speed_and_angle
+from rig.diagnostics import dsp
+from rig.diagnostics.analysis import analyse_channel
+from rig.diagnostics.detect import DetectParams
+from rig.diagnostics.dsp import speed_and_angle
+from rig.diagnostics.loaders import load_channels
 
 ROOT = Path(__file__).resolve().parents[1]
 FS = 4096.0
@@ -105,7 +107,7 @@ def test_load_npz_rpm_or_keyphasor_and_csv_agree(tmp_path, record):
     chans2, fs2, rpm2, kp2, _ = load_channels(_write_npz(tmp_path / "b.npz", record, keyphasor=True),
                                               ["fm"])
     assert list(chans2) == ["fm"] and rpm2 is None and len(kp2) > 1000
-    f_r, ang = speed_and_angle(len(t), fs2, rpm2, kp2)
+    f_r, ang = speed_and_angle(np.arange(len(t)) / fs2, fs2, rpm2, kp2)
     mid = slice(len(t) // 10, -len(t) // 10)
     assert np.allclose(f_r[mid], r[mid] / 60, rtol=1e-3)
     csv = tmp_path / "c.csv"
@@ -195,7 +197,7 @@ def test_subprocess_no_traceback(tmp_path):
 
 
 def test_params_reach_the_detector(tmp_path, record):
-    from rig.diagnose import diagnose_file
+    from rig.diagnostics.analysis import diagnose_file
 
     f = _write_npz(tmp_path / "run.npz", record)
     doc = diagnose_file(f, channels=["fm"], params=DetectParams(band_hz=(100.0, 200.0)))
@@ -203,7 +205,7 @@ def test_params_reach_the_detector(tmp_path, record):
 
 
 def test_probe_pairs_and_precession():
-    from rig.diagnose import precession_at, probe_pairs
+    from rig.diagnostics.analysis import precession_at, probe_pairs
 
     assert probe_pairs(["disk1_v", "disk1_h", "frame3_y", "frame3_z", "frame3_y_vel", "frame3_z_vel", "x"]) == [
         ("disk1_v", "disk1_h"), ("frame3_y", "frame3_z"), ("frame3_y_vel", "frame3_z_vel")]
@@ -224,7 +226,7 @@ def _write_mcap(path, record, *, model=None, block=1024):
     import json as _json
 
     from replay.writer import LogWriter
-    from rig import wire
+    from rig.bus import wire
     from rig import wire_pb2 as pb
 
     t, r, th, ch = record
@@ -247,7 +249,7 @@ def _write_mcap(path, record, *, model=None, block=1024):
 
 
 def test_mcap_shows_the_models_frame_mode_beside_the_finding(tmp_path, record, capsys):
-    """Our MCAP's meta may carry the rig model's frame mode (rig.source: `rig modal`'s
+    """Our MCAP's meta may carry the rig model's frame mode (rig.source.simulated: `rig modal`'s
     stator mode): `rig diagnose` shows it beside the run's f_M, and finds the same f_M
     without it."""
     with_model = _write_mcap(tmp_path / "m.mcap", record, model={"frame_mode_hz": 337.6})

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from loopback import free_endpoint, listening_session
+
 from rig.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,13 +24,13 @@ def _one_line(capsys) -> str:
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a command reaches its work (the model, the bus, the plot)."""
-    import rig.commands
-    import rig.nodes
+    import rig.cli.commands
+    import rig.cli.nodes
 
     def work(*a, **kw):
         raise AssertionError("the command started its work before refusing its arguments")
 
-    for mod, name in ((rig.commands, "simulate"), (rig.commands, "modal"), (rig.nodes, "run")):
+    for mod, name in ((rig.cli.commands, "simulate"), (rig.cli.commands, "modal"), (rig.cli.nodes, "run")):
         monkeypatch.setattr(mod, name, work)
 
 
@@ -108,7 +108,7 @@ def test_an_unreadable_input_file_reads_the_same_in_every_command(argv, tmp_path
 def _log(path: Path, n_blocks: int = 400) -> Path:
     """A recording of one channel, disk1_v, 40 ms blocks at 25.6 kHz, and its speed."""
     from replay.writer import LogWriter
-    from rig import wire
+    from rig.bus import wire
 
     cal = wire.pb.Calibration(unit="m", quantity="displacement", sensitivity_v_per_unit=1.0, volts_per_count=1e-6)
     with LogWriter(path) as w:
@@ -225,7 +225,7 @@ def test_of_two_publishers_started_together_exactly_one_keeps_the_id():
 
 
 def test_a_source_mark_reads_back():
-    from rig import wire
+    from rig.bus import wire
 
     assert wire.source_of(wire.source_mark("ab12")) == b"ab12"
     assert wire.source_of(wire.replay_mark(b"r1", 3, 4)) == b"replay/r1"
@@ -310,7 +310,7 @@ def test_a_topic_changes_hands_only_after_its_publisher_fell_silent():
 # ---------------------------------------------------------------- small inconsistencies
 
 def test_an_exported_csv_reads_back_at_the_rate_it_was_recorded(tmp_path):
-    from rig.diagnose import load_channels
+    from rig.diagnostics.loaders import load_channels
 
     src = _log(tmp_path / "a.mcap", 50)
     assert main(["export", str(src), "--to", "csv"]) == 0
@@ -320,7 +320,7 @@ def test_an_exported_csv_reads_back_at_the_rate_it_was_recorded(tmp_path):
 
 def test_export_offers_only_the_formats_it_writes(capsys):
     from replay.export import FORMATS
-    from rig.cli import EXPORT_FORMATS
+    from rig.cli.parser import EXPORT_FORMATS
 
     assert EXPORT_FORMATS == FORMATS
     with pytest.raises(SystemExit):
@@ -385,7 +385,7 @@ def test_diagnose_images_say_their_units_and_are_named_after_their_recording(tmp
     recordings analysed into one folder do not overwrite each other."""
     import matplotlib.image
 
-    from rig.plots import diagnose_plots
+    from rig.diagnostics.plots import diagnose_plots
 
     fs, n = 2560.0, 2560 * 4
     t = np.arange(n) / fs
@@ -423,7 +423,7 @@ def _pickup_with_spall(fs: float, n: int, f_r: float, order: float, rng) -> np.n
 def test_the_envelope_spectrum_reads_a_modulation_index():
     """A 3 kHz carrier of 2 units amplitude-modulated at 100 Hz with index 0.5: its
     envelope's 100 Hz line is 0.5 · 2 = 1 unit."""
-    from rig.dsp import envelope_spectrum
+    from rig.diagnostics.dsp import envelope_spectrum
 
     fs, n = 25600.0, 25600
     t = np.arange(n) / fs
@@ -440,7 +440,8 @@ def test_diagnose_shows_the_envelope_at_the_bearings_kinematic_orders():
     """Impacts at BPFO stand out of the envelope spectrum at BPFO on the pickup that has
     them (and not at BPFI); a pickup of noise shows nothing; probes (m) get no envelope."""
     from rig.config import load_config
-    from rig.diagnose import crb_defect_orders, diagnose_arrays, format_table
+    from rig.diagnostics.analysis import crb_defect_orders, diagnose_arrays
+    from rig.diagnostics.report import format_table
 
     rng = np.random.default_rng(3)
     fs, n, rpm = 25600.0, 25600 * 3, 3000.0
@@ -463,7 +464,7 @@ def test_diagnose_prints_every_amplitude_with_its_unit_and_the_windows_it_used(t
     gives each channel's unit, and the table names the number of windows it took."""
     import json
 
-    from rig.diagnose import command
+    from rig.diagnostics.report import command
 
     fs, n = 2560.0, 2560 * 3
     t = np.arange(n) / fs
@@ -484,7 +485,7 @@ def test_diagnose_prints_every_amplitude_with_its_unit_and_the_windows_it_used(t
 
 
 def test_two_json_outputs_in_one_folder_keep_their_own_images(tmp_path):
-    from rig.diagnose import command
+    from rig.diagnostics.report import command
 
     fs, n = 2560.0, 2560 * 2
     t = np.arange(n) / fs

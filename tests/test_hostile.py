@@ -31,7 +31,7 @@ from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
 from loopback import free_port, listening_session, until, wait_node
 from replay.mcapfile import MAGIC, MAX_CHUNK_BYTES
 from replay.mcapwriter import _record
-from rig import wire
+from rig.bus import wire
 from rig import wire_pb2 as pb
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -388,20 +388,20 @@ def _good_block_items(rig: str = "v", n: int = 6) -> list:
 @given(st.lists(BUS_MESSAGE, min_size=1, max_size=25))
 def test_the_viewer_survives_any_valid_message_and_counts_what_it_cannot_use(tmp_path_factory, drawn):
     rr = pytest.importorskip("rerun")
-    from rig import viewer
+    from rig.viewer import app, state
     from rig.config import load_config
 
-    v = viewer.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v",
-                         options=viewer.ViewOptions(nperseg=256, analysis_s=0.01, view_s=0.01), live=False,
+    v = app.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v",
+                         options=state.ViewOptions(nperseg=256, analysis_s=0.01, view_s=0.01), live=False,
                          snapshots=False)
-    v._ensure_model = lambda: False                   # no linear model: not what this is about
+    v.model.ensure = lambda: False                   # no linear model: not what this is about
     items = _good_block_items() + _bus_items(drawn) + _good_block_items()[2:]
     for key, schema, data in items:
         v.ingest(key, schema, data, START)
         v.set_meta({"profile": {"rpm": [json.loads("1e400")]}, "start_ns": [1], "config": 3})
     s = v.finish()
     assert s["messages"] + s["refused"] >= len(items)
-    assert len(v.ch) <= viewer.MAX_CHANNELS and all(c.ring.cap <= viewer.MAX_RING for c in v.ch.values())
+    assert len(v.state.ch) <= state.MAX_CHANNELS and all(c.ring.cap <= state.MAX_RING for c in v.state.ch.values())
 
 
 @pytest.mark.parametrize("report", [
@@ -409,7 +409,7 @@ def test_the_viewer_survives_any_valid_message_and_counts_what_it_cannot_use(tmp
     {"lines": 5}, {"lines": [{"freq_hz": [1]}]}, {"alerts": {"a": 1}}, {"channel": ["x"]}, {"t_ns": 2**70},
     "deep"])
 def test_a_diag_report_of_the_wrong_shape_is_a_value_error_naming_it(report):
-    from rig.viewer_data import parse_diag
+    from rig.viewer.data import parse_diag
 
     data = b"[" * 50_000 + b"]" * 50_000 if report == "deep" else json.dumps(report).encode()
     try:
@@ -423,22 +423,22 @@ def test_a_diag_report_of_the_wrong_shape_is_a_value_error_naming_it(report):
 
 def test_viewer_per_key_state_is_bounded_against_a_flood_of_channel_names():
     rr = pytest.importorskip("rerun")
-    from rig import viewer
+    from rig.viewer import app, state
     from rig.config import load_config
 
-    v = viewer.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v", live=False, snapshots=False)
+    v = app.RigViewer(rr.RecordingStream("hostile-test"), load_config(), rig_id="v", live=False, snapshots=False)
     for i in range(200):
         v.ingest(f"rig/v/sensor/x{i}", "rig.v1.SampleBlock", block(START, ch=f"x{i}", fs=1e7, n=16), START)
         v.ingest(f"rig/v/diag/x{i}", None, json.dumps({"channel": f"x{i}", "f_m_hz": 300.0}).encode(), START)
-    assert len(v.ch) == viewer.MAX_CHANNELS and len(v.diag) == viewer.MAX_CHANNELS
-    assert sum(c.ring.cap for c in v.ch.values()) * 8 <= viewer.MAX_CHANNELS * viewer.MAX_RING * 8
-    assert v.counts["refused"] == 200 - viewer.MAX_CHANNELS
+    assert len(v.state.ch) == state.MAX_CHANNELS and len(v.state.diag) == state.MAX_CHANNELS
+    assert sum(c.ring.cap for c in v.state.ch.values()) * 8 <= state.MAX_CHANNELS * state.MAX_RING * 8
+    assert v.state.counts["refused"] == 200 - state.MAX_CHANNELS
 
 
 @FEW
 @given(st.lists(BUS_MESSAGE, min_size=1, max_size=25))
 def test_live_diagnostics_survive_any_valid_message(drawn):
-    from rig.diag_live import MAX_CHANNELS, LiveAnalyzer
+    from rig.diagnostics.live import MAX_CHANNELS, LiveAnalyzer
 
     a = LiveAnalyzer(rig_id="v", window_s=0.02, hop_s=0.01)
     for key, schema, data in _good_block_items() + _bus_items(drawn):
@@ -520,7 +520,7 @@ def test_a_session_takes_no_message_heavier_than_its_bound():
 
     from rig import bus
 
-    assert bus._base_config().get_json("transport/link/rx/max_message_size") == str(bus.MAX_MESSAGE_BYTES)
+    assert bus.session._base_config().get_json("transport/link/rx/max_message_size") == str(bus.MAX_MESSAGE_BYTES)
     a, ep = listening_session()
     b = bus.open_session(endpoint=ep)
     try:
@@ -592,7 +592,7 @@ def test_a_detector_file_outside_the_specs_folder_is_not_run_without_the_flag(tm
         assert not marker.exists(), "the file ran"
     # beside the spec: it runs, and says which file
     (spec_dir / "mine.py").write_text("def f(data):\n    return []\n")
-    from rig.campaign import load_spec
+    from rig.campaign.spec import load_spec
 
     said = []
     load_spec(_spec(spec_dir, "mine.py:f"), log=said.append)
@@ -604,7 +604,7 @@ def test_a_detector_file_outside_the_specs_folder_is_not_run_without_the_flag(tm
 
 
 def test_a_module_detector_outside_this_package_needs_the_flag(tmp_path):
-    from rig.campaign import load_spec
+    from rig.campaign.spec import load_spec
 
     with pytest.raises(ValueError, match="outside the spec's folder"):
         load_spec(_spec(tmp_path, "json:loads"))
@@ -660,7 +660,7 @@ def test_an_endpoint_beyond_loopback_only_from_the_command_line_and_said(tmp_pat
 # ---------------------------------------------------------------- 5. paths and files
 
 def test_class_names_cannot_leave_out(tmp_path):
-    from rig.campaign import load_spec, tasks
+    from rig.campaign.spec import load_spec, tasks
     from rig.config import load_config
 
     spec = _spec(tmp_path, "fm_sideband").read_text().replace('name = "healthy"', 'name = "../../escape"')
@@ -699,7 +699,7 @@ def test_the_snapshot_memory_is_bounded_by_bytes():
 
 
 def test_temporary_files_are_made_exclusively_beside_their_target(tmp_path):
-    from rig.campaign import _write_json
+    from rig.campaign.report import _write_json
 
     target = tmp_path / "scores.json"
     planted = tmp_path / "scores.json.tmp"            # where a predictable name would have gone
@@ -714,7 +714,7 @@ def test_temporary_files_are_made_exclusively_beside_their_target(tmp_path):
 def test_the_local_dask_cluster_listens_on_loopback_over_tls(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     pytest.importorskip("cryptography")
-    from rig import campaign
+    from rig.campaign import runners, spec as campaign_spec
     from rig.config import load_config
 
     seen = {}
@@ -727,8 +727,8 @@ def test_the_local_dask_cluster_listens_on_loopback_over_tls(tmp_path, monkeypat
         return c
 
     monkeypatch.setattr(distributed, "LocalCluster", cluster)
-    spec = campaign.load_spec(_spec(tmp_path, "fm_sideband"))
-    doc = campaign.run_campaign(spec, load_config(), tmp_path / "o", workers=1, backend="dask", log=lambda m: None)
+    spec = campaign_spec.load_spec(_spec(tmp_path, "fm_sideband"))
+    doc = runners.run_campaign(spec, load_config(), tmp_path / "o", workers=1, backend="dask", log=lambda m: None)
     assert seen["host"] == "127.0.0.1" and seen["security"] is True
     assert seen["address"].startswith("tls://127.0.0.1:") and doc["runs"] == 1
 

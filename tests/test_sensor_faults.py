@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rig.config import load_config
-from rig.scenario import parse_scenario, source_for
+from rig.source.scenario import parse_scenario, source_for
 from sensors.daq import CHANNELS, Daq
 from sensors.faults import (Dropout, KeyphasorMiss, NoiseBurst, ProbeSaturation, SensorFaultRuntime,
                             sensor_fault_from_dict)
@@ -60,7 +60,7 @@ def test_noise_burst_raises_the_noise_in_its_window_only(healthy):
 
 
 def test_missed_keyphasor_pulses_and_the_speed_still_read(healthy):
-    from rig import dsp
+    from rig.diagnostics import dsp
 
     a = _arrays([{"type": "keyphasor_miss", "probability": 0.1}], duration=2.0)
     healthy = _arrays([], duration=2.0)

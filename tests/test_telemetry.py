@@ -17,7 +17,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 import jitter
 from loopback import free_endpoint, listening_session, plain_listening_peer, until
-from rig import wire
+from rig.bus import wire
 
 ROOT = Path(__file__).resolve().parents[1]
 LIVE_FLOOR_MS: list[np.ndarray] = []    # how late a plain sleep loop woke during the live run (ms)
@@ -245,7 +245,7 @@ def test_realtime_rig_runs_its_threads_under_sched_rr_and_its_recorder_normally(
     limit): decided here, by trying, and the skip says what refused it."""
     import os
 
-    from rig.live import realtime_scheduling
+    from rig.source.pacing import realtime_scheduling
 
     if why := realtime_scheduling(probe=True):
         if os.geteuid() == 0:                     # root refused: the container withholds it
