@@ -111,8 +111,8 @@ def test_rig_simulate_runs_the_fast_scheme(kernel_calls, tmp_path, capsys):
 
 
 def test_the_live_rig_runs_the_fast_scheme(kernel_calls):
-    """``rig run`` publishes what RigSource computes (rig.nodes.run)."""
-    from rig.source import RigSource
+    """``rig run`` publishes what RigSource computes (rig.cli.nodes.run)."""
+    from rig.source.simulated import RigSource
 
     cfg = copy.deepcopy(load_config())
     cfg["sim"]["settle"] = 0.05
