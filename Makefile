@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(VENV)/bin/python -m pip install --upgrade pip
 	$(VENV)/bin/python -m pip install -c $(CONSTRAINTS) -e '.[test]'
 	# compile the simulator's kernels into numba's on-disk cache now, not on first use
-	$(VENV)/bin/python -m sim.warm
+	$(VENV)/bin/python -m rig.cli.warm
 	touch $@
 
 # refresh the pins on purpose: upgrade what pyproject.toml pulls in, test, then pin what is

@@ -4,6 +4,8 @@ anything else that escapes is an internal error."""
 
 from __future__ import annotations
 
+from sim.errors import ModelInputError
+
 
 class InputError(ValueError):
     """Bad input, its message one line naming the key, field, flag or file. A ValueError,
@@ -14,16 +16,9 @@ class UsageError(InputError):
     """A bad command-line value."""
 
 
-# sim/ sits below rig and does not import it: it marks its bad-input ValueErrors (a config
-# the model cannot build, a run that diverges) with this prefix instead
-SIM_MARK = "input:"
-
-
 def input_message(e: BaseException) -> str | None:
-    """The one line to tell the user when ``e`` is bad input (an InputError, or a ValueError
-    that sim/ marked), else None: whitespace folded, sim's mark taken off."""
-    if isinstance(e, InputError):
+    """The one line to tell the user when ``e`` is bad input (an InputError, or the physics'
+    ModelInputError: sim/ sits below rig and has its own), else None: whitespace folded."""
+    if isinstance(e, (InputError, ModelInputError)):
         return " ".join(str(e).split())
-    if isinstance(e, ValueError) and str(e).startswith(SIM_MARK):
-        return " ".join(str(e)[len(SIM_MARK):].split())
     return None

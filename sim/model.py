@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .elements import disk_element, shaft_element
+from .errors import ModelInputError
 
 STATIONS = ("disk1", "disk2", "support3", "frame3")
 
@@ -129,7 +130,7 @@ def _section_at(sections: list[dict], x: float) -> dict:
     for s in sections:
         if s["x"] - 1e-12 <= x <= s["x"] + s["length"] + 1e-12:
             return s
-    raise ValueError(f"input: rotor.shaft has no section at x = {x:.4f} m")
+    raise ModelInputError(f"rotor.shaft has no section at x = {x:.4f} m")
 
 
 def _supports(cfg: dict) -> list[str]:
@@ -157,7 +158,7 @@ def load_modal_stator(path: str | Path, supports: list[str]) -> tuple[np.ndarray
     (2 × n, a point to read, e.g. ``frame3_shape``). Returns (f, m, shapes by name); anything
     else is a ``ValueError`` naming the file and the array."""
     def bad(why: str) -> ValueError:
-        return ValueError(f"input: stator.modal_file {path}: {why}")
+        return ModelInputError(f"stator.modal_file {path}: {why}")
 
     try:
         with np.load(path, allow_pickle=False) as data:

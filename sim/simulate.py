@@ -15,6 +15,7 @@ import scipy.linalg as sla
 
 from . import integrate
 from .bearing import NO_DEFECT, bearing_force, slice_table
+from .errors import ModelInputError
 from .model import STATIONS, Model, build_model, station_matrix
 from .reduction import Reduced, craig_bampton, identity
 
@@ -25,9 +26,9 @@ RPM = 2 * np.pi / 60.0
 DIVERGED_M = 0.01
 
 
-class Diverged(ValueError):
+class Diverged(ModelInputError):
     """The integration left any physical bound (``DIVERGED_M``); the message says where and
-    when, and starts with ``input:``: it is the configuration and its faults that did it."""
+    when: it is the configuration and its faults that did it."""
 
 
 @dataclass
@@ -344,7 +345,7 @@ class Simulator:
 
     @staticmethod
     def _diverged(station: str, r_m: float, t_s: float) -> None:
-        raise Diverged(f"input: the simulation diverged at t = {t_s:.3f} s: {station} is {r_m * 1e3:.3g} mm from "
+        raise Diverged(f"the simulation diverged at t = {t_s:.3f} s: {station} is {r_m * 1e3:.3g} mm from "
                        f"its rest position (limit {DIVERGED_M * 1e3:g} mm); the model is unstable with this "
                        f"configuration and faults (a rub's friction, say: lower it or raise its damping)")
 

@@ -2,7 +2,7 @@
 argument types the product passes, so that the first ``rig simulate``, ``rig run`` or
 campaign after an install loads compiled code instead of compiling it (tens of seconds).
 
-    python -m sim.warm            # what `make install` runs
+    python -m rig.cli.warm        # what `make install` runs (the rig's default config)
 
 The kernels are ``cache=True``: numba keeps them next to their source (``sim/__pycache__``)
 keyed by the source file's stamp, so a changed source compiles again on its next call, and
@@ -11,10 +11,7 @@ running this again refills the cache. Prints what it compiled and how long it to
 
 from __future__ import annotations
 
-import sys
 import time
-
-import numpy as np
 
 
 def dispatchers() -> dict[str, object]:
@@ -54,18 +51,3 @@ def warm(cfg: dict) -> float:
     # the reference scheme (the tests' and benchmarks' yardstick)
     Simulator(cfg, scheme="reference", reduced=sim.red).run(short, settle=8 / fs)
     return time.perf_counter() - t0
-
-
-def main(argv: list[str] | None = None) -> int:
-    from rig.config import load_config
-
-    np.seterr(all="ignore")
-    wall = warm(load_config())
-    kinds = {name: len(d.signatures) for name, d in dispatchers().items() if d.signatures}
-    print(f"sim.warm: {sum(kinds.values())} kernel signatures compiled or loaded from the cache in {wall:.1f} s",
-          file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
