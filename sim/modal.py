@@ -155,6 +155,18 @@ def _stator_mode_at_rest(model: Model, frame: str) -> float:
     return float(f[int(np.argmax(share))])
 
 
+def unbalance_shape(model: Model, speed_rpm: float) -> np.ndarray:
+    """Complex 1X response (m) of every DOF of the linear model (CRB linearised) to the
+    configured unbalance at speed Ω: [K − Ω²M + iΩ(C + ΩG)] Q = U Ω² e^{iφ} (1, −i)."""
+    W = speed_rpm * RPM
+    F = np.zeros(model.ndof, complex)
+    for iy, iz, U, ph in model.unbalance:
+        F[iy] += U * W**2 * np.exp(1j * ph)
+        F[iz] += -1j * U * W**2 * np.exp(1j * ph)
+    Z = model.K_crb_linear - W**2 * model.M + 1j * W * (model.C + W * model.G)
+    return np.linalg.solve(Z, F)
+
+
 def unbalance_response(model: Model, speeds_rpm, stations=("disk1", "disk2", "support3", "frame3")):
     """Steady 1X response to the configured unbalance: semi-major axis (m) per station.
 
@@ -163,13 +175,7 @@ def unbalance_response(model: Model, speeds_rpm, stations=("disk1", "disk2", "su
     speeds = np.asarray(speeds_rpm, float)
     out = {s: np.zeros(len(speeds)) for s in stations if s in model.stations}
     for i, s_rpm in enumerate(speeds):
-        W = s_rpm * RPM
-        F = np.zeros(model.ndof, complex)
-        for iy, iz, U, ph in model.unbalance:
-            F[iy] += U * W**2 * np.exp(1j * ph)
-            F[iz] += -1j * U * W**2 * np.exp(1j * ph)
-        Z = model.K_crb_linear - W**2 * model.M + 1j * W * (model.C + W * model.G)
-        Q = np.linalg.solve(Z, F)
+        Q = unbalance_shape(model, s_rpm)
         for s in out:
             Y, Zc = model.station_rows(s) @ Q
             # semi-major axis of the ellipse (Re(Y e^{iωt}), Re(Z e^{iωt}))

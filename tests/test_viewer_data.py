@@ -145,7 +145,7 @@ def test_linear_model_shape_matches_the_unbalance_response_and_fits_measurements
     from sim.model import build_model
 
     model = build_model(load_config(None, []))
-    Q = vm.unbalance_shape(model, 3000.0)
+    Q = modal.unbalance_shape(model, 3000.0)
     _, semi = modal.unbalance_response(model, [3000.0], stations=("disk1",))
     iy, iz = model.stations["disk1"]
     assert 0.5 * (abs(Q[iy] + 1j * Q[iz]) + abs(Q[iy] - 1j * Q[iz])) == pytest.approx(semi["disk1"][0])

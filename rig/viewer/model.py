@@ -25,8 +25,6 @@ if TYPE_CHECKING:
     from rig.viewer.panels import Panels
     from rig.viewer.state import ViewState
 
-RPM = 2 * np.pi / 60.0
-
 
 def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
               campbell_speeds_rpm: Sequence[float] | None = None, fmax_hz: float = 450.0,
@@ -40,6 +38,7 @@ def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
 
     from rig.files import write_atomic
     from rig.modal import campbell_doc
+    from sim.modal import unbalance_shape
     from sim.model import build_model
 
     with contextlib.suppress(OSError, AttributeError):
@@ -62,18 +61,6 @@ def model_job(cfg: dict, *, ods_speeds_rpm: Sequence[float], ods_path: str,
     doc["critical_speeds_rpm"] = critical_from_campbell(c["speeds_rpm"], c["frequencies_hz"], c["whirl"])
     doc["critical_speeds_note"] = "interpolated on the Campbell grid"
     atomic(campbell_path, lambda f: f.write(json.dumps(doc).encode()))
-
-
-def unbalance_shape(model, speed_rpm: float) -> np.ndarray:
-    """Complex 1X response (m) of every DOF of the linear model (CRB linearised) to the
-    configured unbalance at speed Ω: [K − Ω²M + iΩ(C + ΩG)] Q = U Ω² e^{iφ} (1, −i)."""
-    W = speed_rpm * RPM
-    F = np.zeros(model.ndof, complex)
-    for iy, iz, U, ph in model.unbalance:
-        F[iy] += U * W ** 2 * np.exp(1j * ph)
-        F[iz] += -1j * U * W ** 2 * np.exp(1j * ph)
-    Z = model.K_crb_linear - W ** 2 * model.M + 1j * W * (model.C + W * model.G)
-    return np.linalg.solve(Z, F)
 
 
 def node_lines(model) -> dict[str, tuple[np.ndarray, np.ndarray]]:
