@@ -52,9 +52,8 @@ def modes(model: Model, speed_rpm: float, *, fmax_hz: float = 1000.0, frame: str
     rot = np.concatenate([model.dofs[nm] for nm in model.rotor_nodes])
     fr = model.frame_dofs.get(frame, np.array([], int))
     Mv = M @ vec
-    e_tot = np.real(np.sum(np.conj(vec) * Mv, axis=0))
-    e_frame = np.real(np.sum(np.conj(vec[fr]) * Mv[fr], axis=0)) / e_tot if len(fr) else np.zeros(len(f))
-    e_rot = np.real(np.sum(np.conj(vec[rot]) * Mv[rot], axis=0)) / e_tot
+    e_frame = energy_share(vec, Mv, fr) if len(fr) else np.zeros(len(f))
+    e_rot = energy_share(vec, Mv, rot)
     whirl = []
     y = np.array([model.dofs[nm][0] for nm in model.rotor_nodes])
     z = y + 1
@@ -66,6 +65,13 @@ def modes(model: Model, speed_rpm: float, *, fmax_hz: float = 1000.0, frame: str
         s = np.sum(np.imag(np.conj(vec[y, k]) * vec[z, k]))
         whirl.append("F" if s < 0 else "B")
     return Modes(speed_rpm, f, whirl, e_frame, vec)
+
+
+def energy_share(vec: np.ndarray, Mv: np.ndarray, dofs: np.ndarray) -> np.ndarray:
+    """Kinetic-energy share of ``dofs`` in each mode (the columns of ``vec``, real or
+    complex; ``Mv`` = M vec)."""
+    e_tot = np.real(np.sum(np.conj(vec) * Mv, axis=0))
+    return np.real(np.sum(np.conj(vec[dofs]) * Mv[dofs], axis=0)) / e_tot
 
 
 @dataclass
@@ -150,9 +156,7 @@ def _stator_mode_at_rest(model: Model, frame: str) -> float:
     fr = model.frame_dofs.get(frame, np.array([], int))
     if not len(fr):
         return float(f[0])
-    Mv = model.M @ vec
-    share = np.sum(vec[fr] * Mv[fr], axis=0) / np.sum(vec * Mv, axis=0)
-    return float(f[int(np.argmax(share))])
+    return float(f[int(np.argmax(energy_share(vec, model.M @ vec, fr)))])
 
 
 def unbalance_shape(model: Model, speed_rpm: float) -> np.ndarray:
