@@ -35,10 +35,13 @@ def _module(path: Path) -> str:
 def _imports(path: Path) -> set[str]:
     """Every product module ``path`` imports, relative imports resolved; ``from rig import
     bus`` counts as ``rig.bus``."""
-    mod = _module(path)
-    package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+    return _imports_of(path.read_text(encoding="utf-8"), _module(path), path.name == "__init__.py")
+
+
+def _imports_of(source: str, mod: str, is_package: bool) -> set[str]:
+    package = mod if is_package else mod.rpartition(".")[0]
     out = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
@@ -63,7 +66,7 @@ def _place(mod: str) -> str | None:
 
 
 def _allowed(imported: str, allowed: set[str]) -> bool:
-    return any(imported == a or imported.startswith(a + ".") for a in allowed) or imported in BASE & allowed
+    return any(imported == a or imported.startswith(a + ".") for a in allowed)
 
 
 def _sources() -> list[Path]:
@@ -86,14 +89,10 @@ def test_each_module_imports_only_what_its_layer_allows(path):
     assert not wrong, f"{path.relative_to(ROOT)} ({place}) imports {wrong}"
 
 
-def test_a_wrong_import_is_caught(tmp_path, monkeypatch):
-    """The check itself can fail: sim importing rig's config is a layer broken."""
-    bad = ROOT / "sim" / "_layer_probe.py"
-    bad.write_text("def f():\n    from rig.config import load_config\n")
-    try:
-        place = _place(_module(bad))
-        assert place == "sim"
-        assert not _allowed("rig.config", ALLOWED[place])
-        assert "rig.config" in _imports(bad)
-    finally:
-        bad.unlink()
+def test_a_wrong_import_is_caught():
+    """The check itself can fail: sim importing rig's config (inside a function, relative
+    imports beside it) is a layer broken."""
+    got = _imports_of("from . import bearing\ndef f():\n    from rig.config import load_config\n", "sim.probe", False)
+    assert got == {"sim", "sim.bearing", "rig.config", "rig.config.load_config"}
+    assert _place("sim.probe") == "sim"
+    assert [m for m in sorted(got) if not _allowed(m, ALLOWED["sim"])] == ["rig.config", "rig.config.load_config"]
