@@ -66,8 +66,25 @@ class Result:
     stats: dict[str, float] = field(default_factory=dict)
     shaft_angle: np.ndarray | None = None   # rad, integrated from speed (keyphasor, runout)
 
-    def to_npz_dict(self) -> dict[str, np.ndarray]:
-        """The NPZ layout of docs/design.md: t, rpm, <station>_<y|z>, <station>_<y|z>_vel, ..."""
+    @classmethod
+    def joined(cls, parts: list["Result"]) -> "Result":
+        """The blocks of ``Simulator.stream``, in order, as one run: the arrays end to end,
+        the end state of the last block, the counts in ``stats`` summed."""
+        def cat(get):
+            return np.concatenate([get(p) for p in parts])
+
+        last = parts[-1]
+        return cls(t=cat(lambda p: p.t), rpm=cat(lambda p: p.rpm),
+                   y={k: cat(lambda p: p.y[k]) for k in parts[0].y},
+                   v={k: cat(lambda p: p.v[k]) for k in parts[0].v},
+                   contact=cat(lambda p: p.contact), bearing_force=cat(lambda p: p.bearing_force),
+                   event_times=cat(lambda p: p.event_times), q_end=last.q_end, v_end=last.v_end,
+                   stats={k: sum(p.stats.get(k, 0) for p in parts) for k in {k for p in parts for k in p.stats}},
+                   shaft_angle=None if last.shaft_angle is None else cat(lambda p: p.shaft_angle))
+
+    def to_npz_dict(self, fs: float | None = None) -> dict[str, np.ndarray]:
+        """The NPZ layout of docs/design.md: t, rpm, <station>_<y|z>, <station>_<y|z>_vel, ...;
+        ``fs`` the step rate of the run (default: from the first two times)."""
         out = {"t": self.t, "rpm": self.rpm}
         for k, a in self.y.items():
             out[k] = a
@@ -76,7 +93,9 @@ class Result:
         out["bearing3_contact"] = self.contact
         out["bearing3_force_y"] = self.bearing_force[:, 0]
         out["bearing3_force_z"] = self.bearing_force[:, 1]
-        out["fs"] = np.array(1.0 / (self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0)
+        if fs is None:
+            fs = 1.0 / (self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
+        out["fs"] = np.array(float(fs))
         return out
 
 
@@ -360,7 +379,8 @@ class Simulator:
         parameters of each block from its start time t_s (profile time), and of the settle
         from the profile's start: a fault acts from the first block that starts at or after
         its onset (onsets are quantized to the block). None: the healthy rig, bit for bit
-        the run of ``run``."""
+        the run of ``run``. The first block's ``stats`` hold the settle's contact events
+        (``settle_events``), which ``run`` counts in its ``events``."""
         if block < 1:
             raise ValueError(f"block: must be ≥ 1 step, got {block}")
         fs, tk, wk, thk, call = self._setup(profile, fs, method, settle)
@@ -371,11 +391,13 @@ class Simulator:
         # the kernel's carried state: run() = settle call + one call, so stream the same way
         resume = np.full(self.red.n + 7, -1.0)
         t_start = float(profile.t[0])
+        settle_events = 0
         if n_settle:
             kp = None if faults is None else faults(t_start)
             r = call(n_settle, 0.0, q, v, n_settle, np.zeros(0, np.int64), np.zeros(0), omega_tol,
                      kp=kp)
             q, v = r[5], r[6]
+            settle_events = int(r[4][0])
         ev_t = np.zeros(max_events)
         for k0 in range(0, n_run, block):
             n = min(block, n_run - k0)
@@ -388,7 +410,7 @@ class Simulator:
             events = ev_t[:min(int(st[0]), max_events)] - settle + profile.t[0]
             yield self._result(t, tk, wk, thk, settle, r, events.copy(), {
                 "events": int(st[0]), "newton_iterations": int(st[1]), "steps": n,
-                "rub_steps": int(st[4])})
+                "rub_steps": int(st[4]), **({"settle_events": settle_events} if k0 == 0 else {})})
 
 
 def shaft_angle(t: np.ndarray, tk: np.ndarray, wk: np.ndarray, thk: np.ndarray) -> np.ndarray:
