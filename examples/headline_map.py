@@ -20,6 +20,7 @@ from rig.config import load_config  # noqa: E402
 from rig.diagnostics.loaders import load_channels  # noqa: E402
 from rig.diagnostics.dsp import rpm_frequency_map  # noqa: E402
 from rig.cli.commands import simulate_to_mcap  # noqa: E402
+from rig.source.scenario import Plan  # noqa: E402
 from sim.modal import stator_mode  # noqa: E402
 from sim.model import build_model  # noqa: E402
 from sim.simulate import Profile  # noqa: E402
@@ -32,7 +33,7 @@ cfg = load_config(sets=a.set)
 f_m = stator_mode(build_model(cfg))
 with tempfile.TemporaryDirectory() as tmp:
     log = Path(tmp) / "ramp.mcap"
-    simulate_to_mcap(cfg, Profile.ramp(1000.0, 7000.0, 60.0), log, rig_id=cfg["rig"]["id"])
+    simulate_to_mcap(Plan(cfg, Profile.ramp(1000.0, 7000.0, 60.0)), log, rig_id=cfg["rig"]["id"])
     chans, fs, rpm, _, _ = load_channels(log, ["support3_v", "frame3_v"])
 fig, axs = plt.subplots(1, 2, figsize=(15, 6.5), sharey=True)
 for ax, name in zip(axs, chans):

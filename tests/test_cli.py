@@ -62,14 +62,14 @@ def test_argparse_usage_error_exits_2():
 
 @pytest.fixture
 def fake_commands(monkeypatch):
-    """rig.cli.commands' simulate and modal recording their calls."""
+    """rig.cli.commands' simulate (given the run's plan) and modal recording their calls."""
     from rig.cli import commands
 
     calls = []
 
-    def simulate(cfg, **kw):
-        calls.append(("simulate", cfg, kw))
-        if kw["duration"] > 100:
+    def simulate(plan, **kw):
+        calls.append(("simulate", plan, kw))
+        if plan.duration_s > 100:
             raise InputError("duration 1000 s is longer than\nthe limit")
         return 0
 
@@ -82,11 +82,12 @@ def test_arguments_reach_commands(fake_commands, tmp_path):
     out = tmp_path / "r.mcap"
     assert main(["--set", "bearing3.clearance=1e-4", "simulate", "--ramp", "0:7000",
                  "--duration", "2", "--out", str(out), "--set", "sim.modes=10"]) == 0
-    name, cfg, kw = fake_commands[-1]
+    name, plan, kw = fake_commands[-1]
     assert name == "simulate"
-    assert cfg["bearing3"]["clearance"] == 1e-4 and cfg["sim"]["modes"] == 10
-    assert kw == {"rpm": None, "ramp": (0.0, 7000.0), "duration": 2.0, "fs": None, "out": out,
-                  "rig_id": "virtual"}
+    assert plan.cfg["bearing3"]["clearance"] == 1e-4 and plan.cfg["sim"]["modes"] == 10
+    assert plan.scenario is None and plan.faults == []
+    assert plan.profile.t.tolist() == [0.0, 2.0] and plan.profile.rpm.tolist() == [0.0, 7000.0]
+    assert kw == {"fs": None, "out": out, "rig_id": "virtual"}
     assert main(["modal", "--json", str(tmp_path / "m.json")]) == 0
     assert fake_commands[-1][2] == {"json_path": tmp_path / "m.json", "plot_path": None}
 

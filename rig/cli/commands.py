@@ -1,5 +1,5 @@
-"""``rig modal`` and ``rig simulate`` (with a scenario, to NPZ or MCAP): run the model, print a
-summary, write files. Numerics live in sim/."""
+"""``rig modal`` and ``rig simulate`` (a plan, with a scenario or without, to NPZ or MCAP):
+run the model, print a summary, write files. Numerics live in sim/."""
 
 from __future__ import annotations
 
@@ -7,11 +7,17 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rig.cli.terminal import progress, quoted, run_line, say
 from rig.errors import InputError
+
+if TYPE_CHECKING:
+    from rig.source.scenario import Plan
+
+STATIONS = ("disk1", "disk2", "support3", "frame3")
 
 
 def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = None,
@@ -37,42 +43,35 @@ def modal(cfg: dict, *, json_path: Path | None = None, plot_path: Path | None = 
     return 0
 
 
-def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] | None = None,
-             duration: float, fs: float | None = None, out: Path, rig_id: str = "virtual") -> int:
-    """Offline run as fast as possible: NPZ with the keys of docs/design.md, or the MCAP file
-    the live rig's recorder would write."""
-    from rig.config import check_sample_rate
-    from rig.source.simulated import compile_kernels
-    from sim.simulate import Profile, Simulator
-
+def simulate(plan: Plan, *, fs: float | None = None, out: Path, rig_id: str = "virtual") -> int:
+    """``rig simulate``, with a scenario or without (``plan``): offline as fast as possible,
+    to an NPZ with the keys of docs/design.md (the physics) or to the MCAP file the live
+    rig's recorder would write (sensors, DAQ, truth with fault labels)."""
     out = Path(out)
     if out.suffix.lower() not in (".npz", ".mcap"):
         raise InputError(f"--out {out}: expected a .npz or .mcap file")
-    profile = Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
-    settle = float(cfg["sim"]["settle"])
+    if line := plan.describe():
+        print(line)
+    settle, duration = plan.settle_s, plan.duration_s
+    show = progress("simulate")
+
+    def shown(frac: float) -> None:
+        show(frac, settle + frac * duration if frac > 0 else 0.0)
+
     if out.suffix.lower() == ".mcap":
-        show = progress("simulate")
-        r = simulate_to_mcap(cfg, profile, out, rig_id=rig_id, progress=lambda f: show(f, settle + f * duration))
+        r = simulate_to_mcap(plan, out, rig_id=rig_id, progress=shown)
         show(1.0, settle + duration)
         print(run_line(duration, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
         print(f"wrote {quoted(out)}: {r['messages']} messages in {r['blocks']} blocks")
         return 0
-    t0 = time.perf_counter()
-    sim = Simulator(cfg)
-    t_build = time.perf_counter() - t0
-    fs_used = float(fs or cfg["sim"]["fs"])
-    check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
-    compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
-    show = progress("simulate")
-    show(0.0, 0.0)
-    res = sim.run(profile, fs=fs, settle=settle, progress=lambda f: show(f, settle + f * duration))
-    data = res.to_npz_dict()
-    np.savez(out, **data)
-    st = res.stats
-    print(f"model: {sim.model.ndof} DOF → {st['reduced_dofs']} (Craig–Bampton, modes to {st['cutoff_hz']:.0f} Hz),"
-          f" built in {t_build:.1f} s")
-    print(run_line(duration, settle, fs_used, st["wall_s"], events=st["events"], contact=float(res.contact.mean())))
-    if ramp is None and duration >= 1.0:
+    if plan.sensor_faults:
+        print("(sensor faults act in the DAQ: not in an NPZ of the physics; write .mcap for them)")
+    r = simulate_to_npz(plan, out, fs=fs, progress=shown)
+    sim, data = r["simulator"], r["data"]
+    print(f"model: {sim.model.ndof} DOF → {sim.red.n} (Craig–Bampton, modes to {sim.red.cutoff_hz:.0f} Hz),"
+          f" built in {r['build_s']:.1f} s")
+    print(run_line(duration, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
+    if np.ptp(plan.profile.rpm) == 0 and duration >= 1.0:
         # the table `rig diagnose F.npz --f-m <frame mode>` prints for the vertical stations:
         # one analysis, the same defaults
         from sim.modal import stator_mode
@@ -81,107 +80,68 @@ def simulate(cfg: dict, *, rpm: float | None = None, ramp: tuple[float, float] |
         from rig.diagnostics.report import format_ratios
 
         f_frame = stator_mode(sim.model)
-        names = [f"{s}_y" for s in ("disk1", "disk2", "support3", "frame3") if f"{s}_y" in res.y]
-        doc = diagnose_arrays({k: data[k] for k in names}, fs_used, data["rpm"], None,
+        names = [f"{s}_y" for s in STATIONS if f"{s}_y" in data]
+        doc = diagnose_arrays({k: data[k] for k in names}, r["fs_hz"], data["rpm"], None,
                               {"units": {k: "m" for k in names}}, f_m_hz=f_frame, workers=1)
         print("\n".join(format_ratios(doc)))
         print(f"(as `rig diagnose {quoted(out)} --f-m {f_frame:.1f} --channels {','.join(names)}` reads it;"
               f" {f_frame:.1f} Hz: the model's 3# Frame mode)")
     else:
-        for s in ("disk1", "disk2", "support3", "frame3"):
-            key = f"{s}_y"
-            if key in res.y:
-                print(f"{s:10s} peak |y| {np.max(np.abs(res.y[key] - res.y[key].mean())) * 1e6:8.2f} µm")
+        for s in STATIONS:
+            y = data.get(f"{s}_y")
+            if y is not None:
+                print(f"{s:10s} peak |y| {np.max(np.abs(y - y.mean())) * 1e6:8.2f} µm")
     print(f"wrote {quoted(out)}")
     return 0
 
 
-def simulate_scenario(cfg: dict, scenario_path: str, *, out: Path, rpm=None, ramp=None, duration=None,
-                     fs=None, rig_id: str = "virtual") -> int:
-    """``rig simulate --scenario F``: the scenario's run to MCAP (sensors, DAQ, truth with
-    fault labels) or NPZ (the physics with the faults; the scenario as JSON in ``scenario``)."""
+def simulate_to_npz(plan: Plan, out: Path, *, fs: float | None = None, progress=None) -> dict:
+    """``rig simulate --out F.npz``: the physics of the run at the step rate ``fs`` (default
+    sim.fs), block by block with the scenario's physics faults acting from their block, into
+    the NPZ of docs/design.md (with the scenario's document in ``scenario``)."""
     from rig.config import check_sample_rate
-    from rig.source.scenario import describe, load_scenario, profile_for
     from rig.source.simulated import compile_kernels
-
-    sc = load_scenario(scenario_path)
-    rig = sc.rig_config(cfg)
-    profile = profile_for(sc, rig, rpm, ramp, duration)
-    print(describe(sc))
-    rig = dict(rig)
-    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
-    settle, duration_s = sc.settle_s(rig), float(profile.t[-1] - profile.t[0])
-    if Path(out).suffix.lower() == ".mcap":
-        show = progress("simulate")
-        r = simulate_to_mcap(rig, profile, Path(out), rig_id=rig_id, faults=sc.faults,
-                             progress=lambda f: show(f, settle + f * duration_s),
-                             fault_seed=int(rig["daq"]["seed"]), scenario=sc.to_dict())
-        show(1.0, settle + duration_s)
-        print(run_line(duration_s, settle, r["fs_hz"], r["wall_s"], events=r["events"], contact=r["contact"]))
-        print(f"wrote {quoted(out)}: {r['messages']} messages in {r['blocks']} blocks")
-        return 0
     from sim.faults import FaultSchedule
-    from sim.simulate import Simulator
+    from sim.simulate import Result, Simulator
 
-    if sc.sensor_faults:
-        print("(sensor faults act in the DAQ: not in an NPZ of the physics; write .mcap for them)")
-    sim = Simulator(rig)
-    sched = FaultSchedule(sim, sc.physics_faults) if sc.physics_faults else None
-    fs_used = float(fs or rig["sim"]["fs"])
+    t0 = time.perf_counter()
+    sim = Simulator(plan.cfg)
+    build_s = time.perf_counter() - t0
+    faults = FaultSchedule(sim, plan.physics_faults) if plan.physics_faults else None
+    fs_used = float(fs or plan.cfg["sim"]["fs"])
     check_sample_rate(fs_used, sim.red.cutoff_hz, "--fs" if fs else "sim.fs")
     compile_kernels(sim, fs_used, lambda line: say(f"simulate: {line}"))
-    block = max(1, int(round(float(rig["run"]["block_s"]) * fs_used)))
-    show = progress("simulate")
-    show(0.0, 0.0)
+    # a physics fault acts from the first block at or after its onset, so those are the live
+    # rig's blocks; without one any block gives the same numbers bit for bit, and 1 s ones
+    # keep the progress bar moving without the cost of short blocks (~10 % at 40 ms)
+    block_s = float(plan.cfg["run"]["block_s"]) if faults is not None else 1.0
+    block = max(1, int(round(block_s * fs_used)))
+    if progress is not None:
+        progress(0.0)
     t0 = time.perf_counter()
     parts = []
-    for p in sim.stream(profile, block=block, fs=fs_used, settle=settle, faults=sched):
+    for p in sim.stream(plan.profile, block=block, fs=fs_used, settle=plan.settle_s, faults=faults):
         parts.append(p)
-        done = float(p.t[-1] - profile.t[0])
-        show(done / duration_s, settle + done)
+        if progress is not None:
+            progress(float(p.t[-1] - plan.profile.t[0]) / plan.duration_s)
     wall_s = time.perf_counter() - t0
-    res = parts[0]
-    data = {"t": np.concatenate([p.t for p in parts]), "rpm": np.concatenate([p.rpm for p in parts])}
-    for k in res.y:
-        data[k] = np.concatenate([p.y[k] for p in parts])
-        data[k + "_vel"] = np.concatenate([p.v[k] for p in parts])
-    data["bearing3_contact"] = np.concatenate([p.contact for p in parts])
-    fb = np.concatenate([p.bearing_force for p in parts])
-    data["bearing3_force_y"], data["bearing3_force_z"] = fb[:, 0], fb[:, 1]
-    data["fs"] = np.array(fs_used)
-    data["scenario"] = np.array(json.dumps(sc.to_dict()))
+    res = Result.joined(parts)
+    data = res.to_npz_dict(fs=fs_used)
+    if plan.scenario is not None:
+        data["scenario"] = np.array(json.dumps(plan.document))
     np.savez(out, **data)
-    print(run_line(duration_s, settle, fs_used, wall_s, contact=float(np.mean(data["bearing3_contact"]))))
-    print(f"wrote {quoted(out)}")
-    return 0
+    return {"simulator": sim, "data": data, "fs_hz": fs_used, "wall_s": wall_s, "build_s": build_s,
+            "events": int(res.stats["events"] + res.stats.get("settle_events", 0)),
+            "contact": float(res.contact.mean()), "files": [str(out)]}
 
 
-def run_scenario(cfg: dict, scenario_path: str, *, rpm=None, ramp=None, duration=None, rig_id: str,
-                speed_factor: float, record, zenoh_config, view: bool = False) -> int:
-    """``rig run --scenario F``: the live rig running the scenario."""
-    from rig.cli import nodes
-    from rig.source.scenario import describe, load_scenario, profile_for
-
-    sc = load_scenario(scenario_path)
-    rig = sc.rig_config(cfg)
-    profile = profile_for(sc, rig, rpm, ramp, duration)
-    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
-    print(describe(sc))
-    return nodes.run(rig, profile=profile, rig_id=rig_id, speed_factor=speed_factor, record=record,
-                     zenoh_config=zenoh_config, faults=sc.faults, fault_seed=int(rig["daq"]["seed"]),
-                     scenario=sc.to_dict(), view=view)
-
-
-def simulate_to_mcap(cfg: dict, profile, out: Path, *, rig_id: str, progress=None,
-                     faults=(), fault_seed: int = 0, scenario: dict | None = None) -> dict:
-    """``rig simulate --out F.mcap``: the live rig's messages straight into a file (with a
-    scenario's faults, rig.source.scenario)."""
+def simulate_to_mcap(plan: Plan, out: Path, *, rig_id: str, progress=None) -> dict:
+    """``rig simulate --out F.mcap``: the live rig's messages for ``plan`` (with a scenario's
+    faults) straight into a file."""
     from replay.writer import LogWriter
-    from rig.source.simulated import RigSource, compile_kernels
+    from rig.source.simulated import compile_kernels
 
-    source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),
-                       block_s=float(cfg["run"]["block_s"]), faults=faults, fault_seed=fault_seed,
-                       scenario=scenario)
+    source = plan.source(rig_id=rig_id, start_ns=time.time_ns())
     compile_kernels(source.sim, source.fs_sim, lambda line: print(f"simulate: {line}", file=sys.stderr))
     t0 = time.perf_counter()
     if progress is not None:
@@ -189,7 +149,7 @@ def simulate_to_mcap(cfg: dict, profile, out: Path, *, rig_id: str, progress=Non
     n_blocks = contact_sum = events = 0
     with LogWriter(out, metadata=source.mcap_metadata()) as w:
         w.write_outgoing(source.status(state="starting", wall_ns=source.start_ns, sim_s=0.0, lag_s=0.0,
-                                       overruns=0, blocks=0, rpm=float(profile.rpm[0]), speed_factor=0.0))
+                                       overruns=0, blocks=0, rpm=float(source.profile.rpm[0]), speed_factor=0.0))
         sim_s = rpm = 0.0
         for blk in source.blocks():
             for m in blk.messages:

@@ -38,25 +38,15 @@ def simulate(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         raise UsageError(f"--out must end in .npz or .mcap (got '{args.out}')")
     if out.suffix.lower() == ".mcap" and args.fs is not None:
         raise UsageError("--fs: an MCAP run uses sim.fs and daq.sample_rate; set those with --set")
-    if args.scenario is not None:
-        readable(args.scenario, "--scenario")
-        from rig.cli.commands import simulate_scenario
-
-        return simulate_scenario(
-            cfg, args.scenario, out=out, rpm=args.rpm, ramp=ramp, duration=args.duration, fs=args.fs,
-            rig_id=cfg["rig"]["id"])
+    readable(args.scenario, "--scenario")
     from rig.cli import commands
+    from rig.source.scenario import plan
 
-    return commands.simulate(cfg, rpm=args.rpm, ramp=ramp, duration=args.duration,
-                             fs=args.fs, out=out, rig_id=cfg["rig"]["id"])
+    what = plan(cfg, args.scenario, rpm=args.rpm, ramp=ramp, duration=args.duration)
+    return commands.simulate(what, fs=args.fs, out=out, rig_id=cfg["rig"]["id"])
 
 
 def run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
-    from sim.simulate import Profile
-
-    from rig.cli import nodes
-    from rig.source.scenario import paper_profile
-
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
     if not (math.isfinite(args.speed_factor) and 0.01 <= args.speed_factor <= 100):
@@ -68,35 +58,20 @@ def run(cfg: dict[str, Any], args: argparse.Namespace) -> int:
         if why := realtime_scheduling(probe=True):
             raise UsageError(f"{'--realtime' if args.realtime else 'run.realtime'}: {why}")
     _listen(cfg, args)
-    if args.scenario is not None:
-        readable(args.scenario, "--scenario")
-        record = output_path(args.record, "--record")
-        if record is not None and record.suffix.lower() != ".mcap":
-            raise UsageError(f"--record must end in .mcap (got '{args.record}')")
-        readable(args.zenoh_config, "--zenoh-config")
-        ramp = _speeds(cfg, args.rpm, args.ramp)
-        from rig.cli.commands import run_scenario
-
-        return run_scenario(
-            cfg, args.scenario, rpm=args.rpm, ramp=ramp,
-            duration=args.duration, rig_id=cfg["rig"]["id"], speed_factor=args.speed_factor,
-            record=record, zenoh_config=args.zenoh_config, view=args.view)
-    if args.rpm is not None or args.ramp is not None:
-        if args.duration is None:
-            raise UsageError("--duration is needed with --rpm or --ramp")
-        ramp = _speeds(cfg, args.rpm, args.ramp)
-        if ramp is None:
-            profile = Profile.constant(args.rpm, args.duration)
-        else:
-            profile = Profile.ramp(*ramp, args.duration)
-    else:
-        profile = nodes.cut(paper_profile(cfg), args.duration)
+    readable(args.scenario, "--scenario")
+    if (args.rpm is not None or args.ramp is not None) and args.duration is None:
+        raise UsageError("--duration is needed with --rpm or --ramp")
+    ramp = _speeds(cfg, args.rpm, args.ramp)
     record = output_path(args.record, "--record")
     if record is not None and record.suffix.lower() != ".mcap":
         raise UsageError(f"--record must end in .mcap (got '{args.record}')")
     readable(args.zenoh_config, "--zenoh-config")
-    return nodes.run(cfg, profile=profile, rig_id=cfg["rig"]["id"], speed_factor=args.speed_factor,
-                     record=record, zenoh_config=args.zenoh_config, view=args.view)
+    from rig.cli import nodes
+    from rig.source.scenario import plan
+
+    what = plan(cfg, args.scenario, rpm=args.rpm, ramp=ramp, duration=args.duration)
+    return nodes.run(what, rig_id=cfg["rig"]["id"], speed_factor=args.speed_factor, record=record,
+                     zenoh_config=args.zenoh_config, view=args.view)
 
 
 def record(cfg: dict[str, Any], args: argparse.Namespace) -> int:

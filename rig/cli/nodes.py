@@ -19,17 +19,8 @@ from rig.bus import wire
 from rig.bus.stop import exit_code, stop_on_signals
 from rig.cli.terminal import quoted
 from rig.errors import InputError
-from rig.source.simulated import RigSource, compile_kernels
-from sim.simulate import Profile
-
-
-def cut(profile: Profile, duration_s: float | None) -> Profile:
-    """The profile up to ``duration_s`` (the speed there interpolated)."""
-    if duration_s is None or duration_s >= profile.t[-1]:
-        return profile
-    keep = profile.t < duration_s
-    t = np.concatenate([profile.t[keep], [duration_s]])
-    return Profile(t, np.interp(t, profile.t, profile.rpm))
+from rig.source.scenario import Plan
+from rig.source.simulated import compile_kernels
 
 
 def _status_printer():
@@ -47,21 +38,21 @@ def _status_printer():
     return show
 
 
-def run(cfg: dict, *, profile: Profile, rig_id: str, speed_factor: float,
-        record: Path | None, zenoh_config: str | None, faults=(), fault_seed: int = 0,
-        scenario: dict | None = None, view: bool = False) -> int:
-    """The live rig; with ``record`` a recorder process, started once the model is built
-    and the rig id is the rig's on the bus (``bus.Claim``), stopped last; with ``view`` a
-    ``rig view`` (where it shows is its own default) that ends with the rig.
-    ``faults``/``fault_seed``/``scenario``: a scenario's (rig.source.scenario), for RigSource."""
+def run(plan: Plan, *, rig_id: str, speed_factor: float, record: Path | None, zenoh_config: str | None,
+        view: bool = False) -> int:
+    """The live rig running ``plan`` (rig.source.scenario: with a scenario or without); with
+    ``record`` a recorder process, started once the model is built and the rig id is the
+    rig's on the bus (``bus.Claim``), stopped last; with ``view`` a ``rig view`` (where it
+    shows is its own default) that ends with the rig."""
+    if line := plan.describe():
+        print(line)
+    cfg, profile = plan.cfg, plan.profile
     session = bus.node_session(cfg, zenoh_config)
     claim = bus.Claim(session, rig_id)        # checked once the model is built: the wait overlaps it
     viewer = recorder = None
     try:
         print("rig: building the model ...", file=sys.stderr)
-        source = RigSource(cfg, profile, rig_id=rig_id, start_ns=time.time_ns(),
-                           block_s=float(cfg["run"]["block_s"]), faults=faults, fault_seed=fault_seed,
-                           scenario=scenario)
+        source = plan.source(rig_id=rig_id, start_ns=time.time_ns())
         compile_kernels(source.sim, source.fs_sim, lambda line: print(f"rig: {line}", file=sys.stderr))
         claim.check("stop it, or give this rig another id: --set rig.id=NAME")
         if view:

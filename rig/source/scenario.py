@@ -298,18 +298,85 @@ def source_for(cfg: dict, scenario: Scenario, *, rig_id: str, start_ns: int = 0,
                      fault_seed=int(rig["daq"]["seed"]), scenario=scenario.to_dict())
 
 
+@dataclass
+class Plan:
+    """What a run runs, the one input of ``rig run`` and ``rig simulate`` alike: the rig
+    (for a scenario: its overrides, noise, seed, built-in faults and settle applied), the
+    speed profile, and the scenario, or None for a plain run, which is a scenario without
+    faults that records no scenario document."""
+    cfg: dict
+    profile: Profile
+    scenario: Scenario | None = None
+
+    @property
+    def faults(self) -> list[Fault | SensorFault]:
+        return list(self.scenario.faults) if self.scenario is not None else []
+
+    @property
+    def physics_faults(self) -> list[Fault]:
+        return [f for f in self.faults if isinstance(f, Fault)]
+
+    @property
+    def sensor_faults(self) -> list[SensorFault]:
+        return [f for f in self.faults if isinstance(f, SensorFault)]
+
+    @property
+    def document(self) -> dict | None:
+        """The scenario as the run's ``meta`` and an NPZ's ``scenario`` record it."""
+        return self.scenario.to_dict() if self.scenario is not None else None
+
+    @property
+    def settle_s(self) -> float:
+        return float(self.cfg["sim"]["settle"])
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.profile.t[-1] - self.profile.t[0])
+
+    def describe(self) -> str | None:
+        """The line that names the scenario and its faults (None for a plain run)."""
+        return describe(self.scenario) if self.scenario is not None else None
+
+    def source(self, *, rig_id: str, start_ns: int):
+        """The RigSource of this run (its messages, live or into a file)."""
+        from rig.source.simulated import RigSource
+
+        return RigSource(self.cfg, self.profile, rig_id=rig_id, start_ns=start_ns,
+                         block_s=float(self.cfg["run"]["block_s"]), faults=self.faults,
+                         fault_seed=int(self.cfg["daq"]["seed"]), scenario=self.document)
+
+
+def plan(cfg: dict, scenario: str | Path | None = None, *, rpm: float | None = None,
+         ramp: tuple[float, float] | None = None, duration: float | None = None) -> Plan:
+    """The run of the command line: the scenario file ``scenario`` on the rig ``cfg``, or
+    without one the rig ``cfg`` as it is; the speed profile from ``profile_for``. InputError
+    for a bad scenario file, or ``--rpm``/``--ramp`` without ``--duration``."""
+    if scenario is None:
+        return Plan(cfg, profile_for(None, cfg, rpm, ramp, duration))
+    sc = load_scenario(scenario)
+    rig = sc.rig_config(cfg)
+    profile = profile_for(sc, rig, rpm, ramp, duration)
+    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
+    return Plan(rig, profile, sc)
+
+
 def describe(scenario: Scenario) -> str:
     parts = [f"{f.label} at {f.onset_s:g} s (severity {f.severity:g})" for f in scenario.faults]
     return f"scenario '{scenario.name}': " + ("; ".join(parts) if parts else "no faults")
 
 
-def profile_for(scenario: Scenario, rig: dict, rpm, ramp, duration) -> Profile:
+def profile_for(scenario: Scenario | None, rig: dict, rpm, ramp, duration) -> Profile:
     """The run's speed profile: the command line's ``--rpm``/``--ramp`` (with ``--duration``),
-    else the scenario's own, cut to ``--duration`` when given."""
+    else the scenario's own, cut to ``--duration`` when given (or held at its last speed up
+    to it); without a scenario the paper's run of ``rig``, cut to ``--duration`` when that
+    is shorter."""
     if rpm is not None or ramp is not None:
         if duration is None:
             raise InputError("--duration is needed with --rpm or --ramp")
         return Profile.constant(rpm, duration) if ramp is None else Profile.ramp(ramp[0], ramp[1], duration)
+    if scenario is None:
+        prof = paper_profile(rig)
+        return with_duration(prof, duration) if duration is not None and duration < prof.t[-1] else prof
     prof = scenario.speed_profile(rig)
     check_speeds(rig, prof.rpm, f"scenario '{scenario.source}': profile.rpm")
     return with_duration(prof, duration) if duration is not None else prof
