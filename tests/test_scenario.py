@@ -117,3 +117,38 @@ def test_simulate_scenario_to_npz(tmp_path):
                  "--out", str(out)]) == 0
     z = np.load(out, allow_pickle=False)
     assert len(z["t"]) == int(0.3 * 25600) and "disk1_y" in z and "scenario" in z
+
+
+def test_a_plain_run_is_a_scenario_without_faults(tmp_path, capsys, monkeypatch):
+    """``rig simulate --rpm`` and a fault-free scenario of the same run go through the one
+    NPZ writer: the same file (the keys in order, every array bit for bit, through contact
+    events; the scenario's document besides) and the same summary."""
+    import json
+    import re
+
+    from rig.cli import commands
+
+    plans, write = [], commands.simulate_to_npz
+    monkeypatch.setattr(commands, "simulate_to_npz", lambda plan, out, **kw: plans.append(plan) or write(plan, out, **kw))
+    sc = tmp_path / "plain.toml"
+    sc.write_text("[profile]\nrpm = 5600.0\nduration_s = 0.3\nsettle_s = 0.1\n")
+    plain, scen = tmp_path / "plain.npz", tmp_path / "scenario.npz"
+    assert main(["simulate", "--rpm", "5600", "--duration", "0.3", "--set", "sim.settle=0.1", "--out", str(plain)]) == 0
+    said_plain = capsys.readouterr().out
+    assert main(["simulate", "--scenario", str(sc), "--out", str(scen)]) == 0
+    said_scen = capsys.readouterr().out
+    assert [p.scenario is None for p in plans] == [True, False]
+    a, b = np.load(plain), np.load(scen)
+    assert a.files + ["scenario"] == b.files
+    for k in a.files:
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+    assert a["bearing3_contact"].any() and not a["bearing3_contact"].all()
+    assert json.loads(str(b["scenario"]))["faults"] == []
+
+    def words(said: str) -> str:                       # wall times and the file's name aside
+        said = re.sub(r"in [0-9.]+ s \([0-9.]+x real time\)|built in [0-9.]+ s", "", said)
+        return said.replace(str(plain), "F").replace(str(scen), "F")
+
+    first, _, rest = said_scen.partition("\n")
+    assert first == "scenario 'plain': no faults" and words(rest) == words(said_plain)
+    assert "contact events" in said_plain
