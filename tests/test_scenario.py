@@ -138,7 +138,7 @@ def test_a_plain_run_is_a_scenario_without_faults(tmp_path, capsys, monkeypatch)
     assert main(["simulate", "--scenario", str(sc), "--out", str(scen)]) == 0
     said_scen = capsys.readouterr().out
     assert [p.scenario is None for p in plans] == [True, False]
-    a, b = np.load(plain), np.load(scen)
+    a, b = np.load(plain, allow_pickle=False), np.load(scen, allow_pickle=False)
     assert a.files + ["scenario"] == b.files
     for k in a.files:
         assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
