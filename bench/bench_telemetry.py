@@ -698,9 +698,9 @@ def _write_plain(path: Path, pool, n: int, block_ns: int) -> np.ndarray:
 
 
 def _write_recorder_loop(path: Path, pool, n: int, block_ns: int) -> np.ndarray:
-    """replay.recorder.record's per-message work, without zenoh: check the schema, decode,
+    """replay.recorder.record's per-message work (replay.recording), without zenoh: check the schema, decode,
     stamp, sequence tracking, write."""
-    from replay.recorder import SequenceTracker
+    from replay.recording import SequenceTracker
     from replay.writer import LogWriter
     from rig.bus import wire
 

@@ -1,10 +1,11 @@
 """The recorder node: zenoh samples on ``rig/**`` → MCAP, nothing lost and gaps said.
 
-``SequenceTracker`` is pure (sequence numbers in, gaps out) so it is tested without a
-bus. ``record`` is the process loop: it subscribes, fetches each rig's ``meta`` for the
-file's metadata records, writes every message with MCAP's fields as they are meant, and
-finishes the file when asked (SIGINT/SIGTERM), when the publishers it saw report
-``finished``, or when they vanish from the network (liveliness) — and says which.
+This module is the recorder on the bus; what it keeps goes to ``replay.recording`` (the
+file, the snapshots, the account of gaps). ``record`` is the process loop: it subscribes,
+fetches each rig's ``meta`` for the file's metadata records, admits every message (ours,
+one source per topic, a replay's in its order) and hands it to the recording, and finishes
+the file when asked (SIGINT/SIGTERM), when the publishers it saw report ``finished``, or
+when they vanish from the network (liveliness) — and says which.
 
 A publisher's token also vanishes when its link drops, or the recorder's, or the router
 restarts: the recorder keeps its file open while cut off itself and gives vanished
@@ -34,76 +35,24 @@ delivered some after the ones it lost.
 
 from __future__ import annotations
 
-import errno
 import gc
 import json
-import math
 import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from rig import bus
 from rig.bus import wire
 
-from replay.snapshot import SnapshotRecorder, alarm_reason
-from replay.writer import LogWriter
+from replay.recording import RecordSummary, Recording
+from replay.snapshot import alarm_reason
 
 RECEIVED_KEY = "rig/{rid}/recorder/received"
 MAX_RIGS = 64            # rigs whose meta is asked for
 MAX_TOPICS = 10_000      # topics recorded (a rig has ~12)
-
-
-def samples_between(prev: tuple[int, int, float], t0_ns: int) -> int:
-    """Samples missing between a block ``prev`` = (t0_ns, samples, sample_rate_hz) and the
-    next one received, which starts at ``t0_ns``: the rig's sample times are exact
-    (``t0 + i / fs``), so the count is exact too (0 when the blocks follow on)."""
-    t0_prev, n_prev, fs = prev
-    n = (t0_ns - t0_prev) * fs / 1e9
-    return max(0, round(n) - n_prev) if math.isfinite(n) else 0   # a bad block's rate: no count
-
-
-class SequenceTracker:
-    """Per-topic sequence continuity: counts samples missing between received ones."""
-
-    def __init__(self):
-        self.last: dict[str, int] = {}
-        self.missing: dict[str, int] = {}
-        self.missing_samples: dict[str, int] = {}   # sample blocks: samples in the missing blocks
-        self.gap_samples = 0                         # of the last gap that observe() found
-        self._block: dict[str, tuple[int, int, float]] = {}
-
-    def observe(self, topic: str, seq: int, block: tuple[int, int, float] | None = None) -> int:
-        """Record ``seq`` on ``topic``; return how many were skipped before it (0 normally).
-        A sequence that restarts below the last one (a publisher restarted) counts no gap.
-        ``block`` = (t0_ns, samples, sample_rate_hz) of a sample block: a gap's samples are
-        counted too (``gap_samples``, ``missing_samples``)."""
-        prev = self.last.get(topic)
-        prev_block = self._block.pop(topic, None)
-        self.last[topic] = seq
-        if block is not None:
-            self._block[topic] = block
-        self.gap_samples = 0
-        if prev is None or seq <= prev:
-            return 0
-        gap = seq - prev - 1
-        if gap:
-            self.missing[topic] = self.missing.get(topic, 0) + gap
-            if block is not None and prev_block is not None:
-                self.gap_samples = samples_between(prev_block, block[0])
-                self.missing_samples[topic] = self.missing_samples.get(topic, 0) + self.gap_samples
-        return gap
-
-    def restart(self, topic: str) -> None:
-        """Forget ``topic``'s last sequence: a new publisher's count starts afresh (no gap)."""
-        self.last.pop(topic, None)
-        self._block.pop(topic, None)
-
-    @property
-    def total_missing(self) -> int:
-        return sum(self.missing.values())
 
 
 class SourceGuard:
@@ -129,46 +78,6 @@ class SourceGuard:
             return True, True
         self.skipped += 1
         return False, False
-
-
-class GapLog:
-    """What the terminal says of sequence gaps: each topic's first gap in full (an outage:
-    one line per topic), then at most one line per ``period_s`` summing up the gaps since
-    (a lossy link, or a publisher in trouble, would otherwise print a line per block).
-    Pure: a clock (s) is passed in."""
-
-    def __init__(self, period_s: float = 5.0):
-        self.period_s = period_s
-        self._said: set[str] = set()
-        self._since = 0.0                         # start of the period summed up next
-        self._gaps = self._messages = self._samples = 0
-        self._topics: set[str] = set()
-
-    def note(self, topic: str, gap: int, seq: int, samples: int | None, now: float) -> str:
-        """A gap of ``gap`` messages before ``seq`` on ``topic``: the line to say now, or ''."""
-        if topic not in self._said:
-            self._said.add(topic)
-            extra = f" ({samples} samples)" if samples is not None else ""
-            return f"record: gap on {topic}: {gap} message(s) missing before sequence {seq}{extra}"
-        if not self._gaps:
-            self._since = now
-        self._gaps += 1
-        self._messages += gap
-        self._samples += samples or 0
-        self._topics.add(topic)
-        return self.due(now)
-
-    def due(self, now: float, *, final: bool = False) -> str:
-        """The summary of the gaps not yet said once ``period_s`` has passed since the first
-        of them (or ``final``), else ''."""
-        if not self._gaps or (not final and now - self._since < self.period_s):
-            return ""
-        samples = f" ({self._samples} samples)" if self._samples else ""
-        line = (f"record: {self._gaps} more gap(s) in {max(now - self._since, 0.0):.0f} s on {len(self._topics)} "
-                f"topic(s): {self._messages} message(s) missing{samples}")
-        self._gaps, self._messages, self._samples = 0, 0, 0
-        self._topics.clear()
-        return line
 
 
 # How long a replay's messages that came after a hole in its order wait for the replay to
@@ -307,22 +216,6 @@ class MetaFetcher:
                 self._done.put(rec)
 
 
-@dataclass
-class RecordSummary:
-    files: list[Path]
-    messages: int = 0
-    bytes: int = 0
-    skipped: int = 0                  # samples that were not our messages (counted, not written)
-    second_source: int = 0            # messages of a second publisher on a topic (SourceGuard: not written)
-    replay_status: int = 0            # status of a replay node (seen, not written)
-    copies: int = 0                   # replayed messages that came twice (dropped: ReplayOrder)
-    snapshots: list[Path] = field(default_factory=list)
-    missing: dict[str, int] = field(default_factory=dict)          # blocks/messages, per topic
-    missing_samples: dict[str, int] = field(default_factory=dict)  # samples, per sensor topic
-    outages: list[float] = field(default_factory=list)             # seconds cut off from the router
-    reason: str = ""
-
-
 def rig_id_of(key_expr: str) -> str:
     """The rig id of ``rig/<id>/**`` when literal, else "any"."""
     parts = key_expr.split("/")
@@ -352,18 +245,11 @@ class Recorder:
                  continuous: bool = True, triggers: queue.Queue | None = None, log=print):
         self.session, self.key_expr, self.stop, self.log = session, key_expr, stop, log
         self.triggers = triggers if triggers is not None else queue.Queue()
-        self.snap = None
-        if snapshot_before_s is not None or snapshot_after_s is not None:
-            self.snap = SnapshotRecorder(out, before_s=snapshot_before_s or 0.0, after_s=snapshot_after_s or 0.0,
-                                         log=log)
-        self.writer = (LogWriter(out, split_bytes=split_bytes, split_s=split_s, flush_s=flush_s, overwrite=False)
-                       if continuous else None)
-        if self.writer is not None and self.writer.files[0] != Path(out):
-            self.log(f"record: {out} exists (an earlier run); recording into {self.writer.files[0]}")
-        self.summary = RecordSummary(files=self.writer.files if self.writer else [],
-                                     snapshots=self.snap.files if self.snap else [])
-        self.tracker = SequenceTracker()
-        self.guard, self.gaps = SourceGuard(), GapLog()
+        self.file = Recording(out, split_bytes=split_bytes, split_s=split_s, flush_s=flush_s,
+                              snapshot_before_s=snapshot_before_s, snapshot_after_s=snapshot_after_s,
+                              continuous=continuous, log=log)
+        self.summary = self.file.summary
+        self.guard = SourceGuard()
         self.said_second: set[tuple[str, bytes]] = set()   # (rig, source) already reported
         self.publishers: dict[str, bool] = {}      # liveliness key → alive
         self.finished: set[tuple[str, str]] = set()  # (rig id, node) whose own status said "finished"
@@ -374,7 +260,7 @@ class Recorder:
         self.inbox = bus.Inbox(self.session, self.key_expr)
         self.watch = bus.watch_liveliness(self.session, "rig/*/node/*", self.on_live)
         self.listeners = [bus.listen(self.session, f"{self.rig_keys}/control/snapshot", self.on_control),
-                          bus.listen(self.session, f"{self.rig_keys}/diag/**", self.on_diag)] if self.snap else []
+                          bus.listen(self.session, f"{self.rig_keys}/diag/**", self.on_diag)] if self.file.snapshots else []
         self.tok = bus.token(self.session, f"rig/{self.rid}/node/recorder")
         self.received: dict[str, int] = {}         # per topic: messages of the publishers (not control, not replay status)
         self.received_key = RECEIVED_KEY.format(rid=self.rid)
@@ -396,12 +282,12 @@ class Recorder:
         restore_switch = bus.quick_gil_handoff()   # zenoh's thread stamps arrivals while this one writes
         try:
             while True:
-                self.add_metadata(self.metas.ready())
-                while self.snap is not None and not self.triggers.empty():
-                    self.snap.trigger(*self.triggers.get_nowait())
+                self.file.add_metadata(self.metas.ready())
+                while self.file.snapshots and not self.triggers.empty():
+                    self.file.trigger(*self.triggers.get_nowait())
                 batch = self.inbox.get_batch(0.1)
                 now = time.monotonic()              # after the wait: a token gone meanwhile is judged afresh
-                if line := self.gaps.due(now):
+                if line := self.file.gaps_due(now):
                     self.log(line)
                 for t_change, n_routers in self.links.changes():
                     change = self.uplink.update(n_routers, t_change)
@@ -417,10 +303,7 @@ class Recorder:
                 if not batch:
                     while self.asks:                         # the inbox is empty: everything that came is counted
                         bus.answer(self.asks.popleft(), self.received_key, json.dumps({**self.me, "received": self.received}).encode())
-                    if self.writer is not None:
-                        self.writer.tick()
-                    if self.snap is not None:
-                        self.snap.poll(time.time_ns())
+                    self.file.idle(time.time_ns())
                     gone = self.uplink.left(list(self.publishers.values()), now)
                     done = bool(self.publishers) and all(_node_of(k) in self.finished for k in self.publishers)
                     if self.stop.is_set() or gone or done:
@@ -441,16 +324,10 @@ class Recorder:
         finally:
             restore_switch()
             try:
-                self.add_metadata(self.metas.close())
+                self.file.add_metadata(self.metas.close())
             except OSError:
                 pass                       # the file is beyond writing: the reason is said below
-            if self.writer is not None:
-                try:
-                    self.writer.close()
-                except OSError as e:       # no room for the summary: the chunks are on disk (recover)
-                    self.summary.reason += f"; could not finish the file ({e.strerror or e}): use rig recover"
-            if self.snap is not None:
-                self.snap.close()
+            self.file.close()
             self.inbox.close()
             self.asks_queryable.undeclare()
             self.watch.undeclare()
@@ -458,10 +335,7 @@ class Recorder:
                 sub.undeclare()
             self.tok.undeclare()
             self.links.close()
-        if line := self.gaps.due(time.monotonic(), final=True):
-            self.log(line)
-        self.summary.missing = dict(self.tracker.missing)
-        self.summary.missing_samples = dict(self.tracker.missing_samples)
+        self.file.account()
         self.summary.outages = list(self.uplink.outages)
         self.summary.copies = self.order.copies
         return self.summary
@@ -535,35 +409,16 @@ class Recorder:
                         f"same rig.id); its messages are not recorded, only counted")
                 continue
             if handed_over:
-                self.tracker.restart(key)
+                self.file.restart(key)
             self.metas.ask(route.rig)
             publish_ns, seq = route.stamp(msg)
             block = (msg.t0_ns, len(msg.counts), msg.sample_rate_hz) if route.samples else None
-            gap = self.tracker.observe(key, seq, block)
-            if gap and (line := self.gaps.note(key, gap, seq, self.tracker.gap_samples if block else None, now)):
-                self.log(line)
-            if self.writer is not None:
-                try:
-                    self.writer.write(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
-                except OSError as e:
-                    what = "disk full" if e.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
-                    self.summary.reason = f"{what}: {e.strerror or e} after {self.summary.messages} messages"
-                    self.log(f"record: {self.summary.reason}; stopping, the file keeps what was written")
-                    return False
-            if self.snap is not None:
-                self.snap.add(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq)
-            self.summary.messages += 1
-            self.summary.bytes += len(data)
+            if not self.file.keep(key, schema, data, log_ns=recv_ns, publish_ns=publish_ns, sequence=seq,
+                                  block=block, now=now):
+                return False
             if route.status and msg.state == "finished":
                 self.finished.add((route.rig, msg.node or "rig"))
         return True
-
-    def add_metadata(self, records) -> None:
-        """The rigs' meta records into the file and the snapshots."""
-        for record_ in records:
-            for w in (self.writer, self.snap):
-                if w is not None:
-                    w.add_metadata(*record_)
 
 
 

@@ -12,7 +12,7 @@ event, one file). Each file stands alone: schemas, the rig's meta records, and a
 
 Times are the recorder's receive times (MCAP log_time), the clock the trigger is
 stamped with too. ``SnapshotRecorder`` is pure (messages and triggers in, files out;
-the writer is injected), so it is tested without a bus; ``replay.recorder`` feeds it.
+the writer is injected), so it is tested without a bus; ``replay.recording`` feeds it.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 
 from loopback import free_port, listening_session, until, wait_node
 from replay import recorder as rec
+from replay import recording
 from rig import bus
 from rig import wire_pb2 as pb
 
@@ -72,7 +73,7 @@ class _FullDisk:
 
 def test_a_full_disk_stops_the_recorder_cleanly_and_says_why(monkeypatch):
     fake = _FullDisk(room=5)
-    monkeypatch.setattr(rec, "LogWriter", lambda *a, **k: fake)
+    monkeypatch.setattr(recording, "LogWriter", lambda *a, **k: fake)   # the recording opens the file
     a, ep = listening_session()
     b = bus.open_session(endpoint=ep)
     try:

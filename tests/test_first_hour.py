@@ -279,7 +279,7 @@ def test_the_recorder_keeps_one_source_per_topic_and_sums_up_its_gaps(tmp_path):
 
 
 def test_gap_lines_are_summed_up_per_period():
-    from replay.recorder import GapLog
+    from replay.recording import GapLog
 
     g = GapLog(period_s=5.0)
     lines = [g.note("t/a", 1, 2 * i, 1024, now=0.01 * i) for i in range(1, 300)]

@@ -6,7 +6,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from replay.recorder import SequenceTracker
+from replay.recording import SequenceTracker
 from replay.writer import LogWriter, split_name
 from rig.bus import wire
 from rig import wire_pb2 as pb
@@ -163,7 +163,7 @@ def test_a_full_disk_met_by_the_writer_thread_is_raised_to_the_caller():
 
 
 def test_sequence_tracker_counts_the_samples_of_missing_blocks():
-    from replay.recorder import samples_between
+    from replay.recording import samples_between
 
     fs, n = 25600.0, 1024
     t0 = [10**18 + round(i * n / fs * 1e9) for i in range(10)]       # the rig's exact sample times
