@@ -310,15 +310,16 @@ class Plan:
 
     @property
     def faults(self) -> list[Fault | SensorFault]:
+        """The scenario's faults (physics and sensor); none in a plain run."""
         return list(self.scenario.faults) if self.scenario is not None else []
 
     @property
     def physics_faults(self) -> list[Fault]:
-        return [f for f in self.faults if isinstance(f, Fault)]
+        return self.scenario.physics_faults if self.scenario is not None else []
 
     @property
     def sensor_faults(self) -> list[SensorFault]:
-        return [f for f in self.faults if isinstance(f, SensorFault)]
+        return self.scenario.sensor_faults if self.scenario is not None else []
 
     @property
     def document(self) -> dict | None:
