@@ -200,31 +200,53 @@ def load_modal_stator(path: str | Path, supports: list[str]) -> tuple[np.ndarray
     return f, m, shapes
 
 
-def build_model(cfg: dict) -> Model:
-    """Assemble M, K, G, C and the DOF maps of the rig described by ``cfg``."""
-    mats = cfg["materials"]
-    rot = cfg["rotor"]
-    asm = _Assembler()
-    sup_names = _supports(cfg)
-    supports = {s: cfg[s] for s in sup_names}
-    disks = rot["disks"]
+_CRB = tuple[CRBParams, np.ndarray, np.ndarray]    # the CRB's params, journal and housing DOFs
 
-    # ---- rotor
+
+@dataclass
+class _Rotor:
+    """The rotor's FE nodes (names and axial positions) and its disk stations."""
+    x: np.ndarray
+    nodes: list[str]
+    stations: dict[str, np.ndarray]                 # disk → its (y, z) DOFs
+
+    def node_at(self, x: float) -> str:
+        """The rotor node nearest ``x``: disks and journals sit on nodes of the mesh."""
+        return self.nodes[int(np.argmin(np.abs(self.x - x)))]
+
+
+@dataclass
+class _Stator:
+    """What the supports stand on, per support: its seat's (y, z) DOFs on the casing (None:
+    ground) or, for a modal stator, the seat's rows of mode shapes over the modal DOFs."""
+    kind: str                                       # "lumped" | "modal" | "none"
+    table: dict                                     # cfg["stator"]
+    seat_of: dict[str, np.ndarray | None]
+    seat_map: dict[str, np.ndarray] = field(default_factory=dict)
+    modal_idx: np.ndarray | None = None
+    nodes: list[str] = field(default_factory=list)  # casing, then housings and frames as they join
+
+    def modal_seat(self, s: str) -> bool:
+        """Whether support ``s`` stands on the modal stator (else on the casing or ground)."""
+        return self.kind == "modal" and s in self.seat_map
+
+
+def _rotor(asm: _Assembler, cfg: dict, supports: dict[str, dict]) -> _Rotor:
+    """Timoshenko shaft elements on a mesh with a node at every disk, support and section
+    change, plus the rigid disks: the rotor's M, K and G (paper §2.1)."""
+    mats, rot = cfg["materials"], cfg["rotor"]
+    disks = rot["disks"]
     sections = sorted(rot["shaft"], key=lambda s: s["x"])
     x_end = max(s["x"] + s["length"] for s in sections)
     keys = [d["x"] for d in disks] + [s["x"] for s in supports.values()] + [s["x"] for s in sections]
     xr = _mesh(keys, sections[0]["x"], x_end, rot["max_element_length"])
-    rotor_nodes = []
+    nodes = []
     for i, x in enumerate(xr):
         name = f"rotor{i}"
         asm.node(name, float(x), 4)
-        rotor_nodes.append(name)
-
-    def rotor_node_at(x: float) -> str:
-        i = int(np.argmin(np.abs(xr - x)))
-        return rotor_nodes[i]
-
-    for a, b in zip(rotor_nodes[:-1], rotor_nodes[1:]):
+        nodes.append(name)
+    rotor = _Rotor(x=xr, nodes=nodes, stations={})
+    for a, b in zip(nodes[:-1], nodes[1:]):
         xa, xb = asm.node_x[a], asm.node_x[b]
         sec = _section_at(sections, 0.5 * (xa + xb))
         mat = mats[sec["material"]]
@@ -233,74 +255,93 @@ def build_model(cfg: dict) -> Model:
         asm.add("M", idx, Me)
         asm.add("K", idx, Ke)
         asm.add("G", idx, Ge)
-    stations: dict[str, np.ndarray] = {}
     for d in disks:
-        n = rotor_node_at(d["x"])
+        n = rotor.node_at(d["x"])
         Md, Gd = disk_element(d["mass"], d["Ip"], d["Id"])
         asm.add("M", asm.dofs[n], Md)
         asm.add("G", asm.dofs[n], Gd)
-        stations[d["name"]] = asm.dofs[n][:2]
+        rotor.stations[d["name"]] = asm.dofs[n][:2]
+    return rotor
+
+
+def _unbalance(asm: _Assembler, cfg: dict, rotor: _Rotor) -> list[tuple[int, int, float, float]]:
+    """(iy, iz, U, phase) of each disk with a nonzero ``unbalance.<disk>`` (kg·m): the
+    integrator turns them into the rotating force U Ω² at the disk's node."""
     unb = cfg.get("unbalance", {})
-    unbalance = []
-    for d in disks:
+    out = []
+    for d in cfg["rotor"]["disks"]:
         U = float(unb.get(d["name"], 0.0))
         if U:
-            n = rotor_node_at(d["x"])
-            unbalance.append((int(asm.dofs[n][0]), int(asm.dofs[n][1]), U,
-                              np.deg2rad(float(unb.get(d["name"] + "_phase_deg", 0.0)))))
+            n = rotor.node_at(d["x"])
+            out.append((int(asm.dofs[n][0]), int(asm.dofs[n][1]), U,
+                        np.deg2rad(float(unb.get(d["name"] + "_phase_deg", 0.0)))))
+    return out
 
-    # ---- stator
+
+def _stator(asm: _Assembler, cfg: dict, supports: dict[str, dict]) -> _Stator:
+    """The stator the supports stand on: a casing beam on its mounts (``"lumped"``), a
+    user's modal model (``"modal"``: diagonal modal mass and stiffness) or ground (``"none"``)."""
     st = cfg.get("stator", {"model": "none"})
-    model_kind = st.get("model", "none")
-    seat_of: dict[str, np.ndarray | None] = {s: None for s in sup_names}   # (y,z) DOFs or ground
-    seat_map: dict[str, np.ndarray] = {}   # modal stator: support → 2×n shape rows
-    stator_nodes: list[str] = []
-    modal_idx = None
-    if model_kind == "lumped":
-        cas = st["casing"]
-        mat = mats[cas["material"]]
-        pts = [s["x"] for s in supports.values()] + list(cas["mount_x"])
-        xc = _mesh(pts, cas["x"], cas["x"] + cas["length"], rot["max_element_length"] * 2)
-        cnodes = []
-        for i, x in enumerate(xc):
-            name = f"casing{i}"
-            asm.node(name, float(x), 4)
-            cnodes.append(name)
-            stator_nodes.append(name)
-        for a, b in zip(cnodes[:-1], cnodes[1:]):
-            Me, Ke, _ = shaft_element(asm.node_x[b] - asm.node_x[a], 2 * cas["r_out"], 2 * cas["r_in"],
-                                      mat["E"], mat["rho"], mat["nu"])
-            idx = np.concatenate([asm.dofs[a], asm.dofs[b]])
-            asm.add("M", idx, Me)
-            asm.add("K", idx, Ke)
-        for xm in cas["mount_x"]:
-            n = cnodes[int(np.argmin(np.abs(xc - xm)))]
-            asm.spring(asm.dofs[n][:2], None, cas["mount_stiffness"])
-        for s, sup in supports.items():
-            seat_of[s] = asm.dofs[cnodes[int(np.argmin(np.abs(xc - sup["x"])))]][:2]
-    elif model_kind == "modal":
-        f, m, seat_map = load_modal_stator(st["modal_file"], sup_names)
-        modal_idx = asm.node("stator_modal", float("nan"), len(f))
-        asm.add("M", modal_idx, np.diag(m))
-        asm.add("K", modal_idx, np.diag(m * (2 * np.pi * f) ** 2))
+    stator = _Stator(kind=st.get("model", "none"), table=st, seat_of={s: None for s in supports})
+    if stator.kind == "lumped":
+        _casing(asm, cfg, supports, stator)
+    elif stator.kind == "modal":
+        f, m, stator.seat_map = load_modal_stator(st["modal_file"], list(supports))
+        stator.modal_idx = asm.node("stator_modal", float("nan"), len(f))
+        asm.add("M", stator.modal_idx, np.diag(m))
+        asm.add("K", stator.modal_idx, np.diag(m * (2 * np.pi * f) ** 2))
+    return stator
 
-    # ---- supports: journal —bearing— housing —K— seat (the casing, or with
-    # stator.frameN.carries_support the frame's modal mass: housing —K— frame —k— casing)
-    carried = {fr["support"] for fname, fr in st.items()
-               if model_kind == "lumped" and fname.startswith("frame") and isinstance(fr, dict)
-               and fr.get("carries_support", False) and fr["modal_mass"] > 0 and fr["stiffness"] > 0}
-    crb = crb_j = crb_h = None
-    frame_dofs: dict[str, np.ndarray] = {}
+
+def _casing(asm: _Assembler, cfg: dict, supports: dict[str, dict], stator: _Stator) -> None:
+    """The casing as a tube of beam elements (no gyroscopic term: it does not spin) sprung
+    to the base at its mounts; each support's seat is the casing node nearest it."""
+    cas = stator.table["casing"]
+    mat = cfg["materials"][cas["material"]]
+    pts = [s["x"] for s in supports.values()] + list(cas["mount_x"])
+    xc = _mesh(pts, cas["x"], cas["x"] + cas["length"], cfg["rotor"]["max_element_length"] * 2)
+    cnodes = []
+    for i, x in enumerate(xc):
+        name = f"casing{i}"
+        asm.node(name, float(x), 4)
+        cnodes.append(name)
+        stator.nodes.append(name)
+    for a, b in zip(cnodes[:-1], cnodes[1:]):
+        Me, Ke, _ = shaft_element(asm.node_x[b] - asm.node_x[a], 2 * cas["r_out"], 2 * cas["r_in"],
+                                  mat["E"], mat["rho"], mat["nu"])
+        idx = np.concatenate([asm.dofs[a], asm.dofs[b]])
+        asm.add("M", idx, Me)
+        asm.add("K", idx, Ke)
+    for xm in cas["mount_x"]:
+        n = cnodes[int(np.argmin(np.abs(xc - xm)))]
+        asm.spring(asm.dofs[n][:2], None, cas["mount_stiffness"])
     for s, sup in supports.items():
-        jn = rotor_node_at(sup["x"])
-        j = asm.dofs[jn]
+        stator.seat_of[s] = asm.dofs[cnodes[int(np.argmin(np.abs(xc - sup["x"])))]][:2]
+
+
+def _carried(stator: _Stator) -> set[str]:
+    """The supports whose stiffness K stands on their frame's modal mass
+    (``stator.frameN.carries_support`` on a lumped stator's live frame)."""
+    return {fr["support"] for fname, fr in stator.table.items()
+            if stator.kind == "lumped" and fname.startswith("frame") and isinstance(fr, dict)
+            and fr.get("carries_support", False) and fr["modal_mass"] > 0 and fr["stiffness"] > 0}
+
+
+def _join_supports(asm: _Assembler, cfg: dict, supports: dict[str, dict], rotor: _Rotor, stator: _Stator,
+                   carried: set[str]) -> tuple[dict[str, np.ndarray], _CRB | None]:
+    """Each support as journal —bearing— housing —K— seat (the casing, the modal stator or
+    ground; a carried support's K is joined with its frame instead). Returns the housings'
+    (y, z) DOFs by support and the CRB (params, journal, housing DOFs), if there is one."""
+    housings: dict[str, np.ndarray] = {}
+    crb = None
+    for s, sup in supports.items():
+        j = asm.dofs[rotor.node_at(sup["x"])]
         h = asm.node(f"housing_{s}", sup["x"], 2)
-        stator_nodes.append(f"housing_{s}")
+        stator.nodes.append(f"housing_{s}")
         asm.add("M", h, np.diag([sup["housing_mass"]] * 2))
         if sup["bearing"] == "crb":
             bname = "bearing" + s[len("support"):]
-            crb = crb_params(cfg, bname, sup)
-            crb_j, crb_h = j.copy(), h.copy()
+            crb = (crb_params(cfg, bname, sup), j.copy(), h.copy())
             asm.spring(j[:2], h, sup["bearing_stiffness"], which="Kcrb")
             # lubricant in the clearance: a linear dashpot on the journal's motion relative to
             # the housing, in and out of contact (bearingN.film_damping, N·s/m)
@@ -309,69 +350,109 @@ def build_model(cfg: dict) -> Model:
                 asm.spring(j[:2], h, film, which="Cf")
         else:
             asm.spring(j[:2], h, sup["bearing_stiffness"])
-        if model_kind == "lumped" and s in carried:
-            pass   # K stands on the frame's modal mass: joined below, with the frame
-        elif model_kind == "modal" and s in seat_map:
-            B = np.zeros((2, asm.n))
-            B[:, h] = -np.eye(2)
-            B[:, modal_idx] = seat_map[s]
-            idx = np.concatenate([h, modal_idx])
-            Bl = B[:, idx]
-            asm.add("K", idx, sup["stiffness"] * Bl.T @ Bl)
+        if stator.kind == "lumped" and s in carried:
+            pass   # K stands on the frame's modal mass: joined with the frame (_frames)
+        elif stator.modal_seat(s):
+            _modal_seat_spring(asm, h, stator.modal_idx, stator.seat_map[s], sup["stiffness"])
         else:
-            asm.spring(h, seat_of[s], sup["stiffness"])
-        if sup.get("damping", 0.0) > 0 and s not in carried and not (model_kind == "modal" and s in seat_map):
-            asm.spring(h, seat_of[s], sup["damping"], which="Cf")
-        stations[s] = h
-    if model_kind == "lumped":
-        for fname, fr in st.items():
+            asm.spring(h, stator.seat_of[s], sup["stiffness"])
+        if sup.get("damping", 0.0) > 0 and s not in carried and not stator.modal_seat(s):
+            asm.spring(h, stator.seat_of[s], sup["damping"], which="Cf")
+        housings[s] = h
+    return housings, crb
+
+
+def _modal_seat_spring(asm: _Assembler, h: np.ndarray, modal_idx: np.ndarray, shape: np.ndarray, k: float) -> None:
+    """Spring k between housing ``h`` and a modal stator's seat, whose (y, z) is ``shape``
+    (2 × n) times the modal coordinates: K += k Bᵀ B with B = [−I, shape]."""
+    B = np.zeros((2, asm.n))
+    B[:, h] = -np.eye(2)
+    B[:, modal_idx] = shape
+    idx = np.concatenate([h, modal_idx])
+    Bl = B[:, idx]
+    asm.add("K", idx, k * Bl.T @ Bl)
+
+
+def _frames(asm: _Assembler, supports: dict[str, dict], housings: dict[str, np.ndarray], stator: _Stator,
+            carried: set[str]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The frames' local modes and the stations they give: returns (stations, frame DOFs).
+    Lumped: a modal mass per live frame in the load path housing → frame → casing; modal:
+    each non-support shape of the file is a station read off the modal coordinates."""
+    stations: dict[str, np.ndarray] = {}
+    frame_dofs: dict[str, np.ndarray] = {}
+    if stator.kind == "lumped":
+        for fname, fr in stator.table.items():
             if not fname.startswith("frame") or not isinstance(fr, dict):
                 continue
             if fr["modal_mass"] <= 0 or fr["stiffness"] <= 0:
                 continue
             fn = asm.node(fname, supports[fr["support"]]["x"], 2)
-            stator_nodes.append(fname)
+            stator.nodes.append(fname)
             asm.add("M", fn, np.diag([fr["modal_mass"]] * 2))
             asm.add("Mfr", fn, np.diag([fr["modal_mass"]] * 2))
             # the frame's local mass sits in the load path housing → frame → casing: a share
             # `coupling` of its stiffness ties it to the housing, the rest to the casing
             k = fr["stiffness"] * fr["stiffness_scale"]
             beta_f = 2.0 * fr["damping_ratio"] / np.sqrt(k / fr["modal_mass"])
+            h = housings[fr["support"]]
             for which, kk in (("K", k), ("Kfr", k), ("Cfr", beta_f * k)):
-                asm.spring(fn, stations[fr["support"]], kk * fr["coupling"], which=which)
-                asm.spring(fn, seat_of[fr["support"]], kk * (1.0 - fr["coupling"]), which=which)
+                asm.spring(fn, h, kk * fr["coupling"], which=which)
+                asm.spring(fn, stator.seat_of[fr["support"]], kk * (1.0 - fr["coupling"]), which=which)
             if fr["support"] in carried:
-                asm.spring(stations[fr["support"]], fn, supports[fr["support"]]["stiffness"])
-                asm.spring(stations[fr["support"]], fn, supports[fr["support"]].get("damping", 0.0), which="Cf")
+                asm.spring(h, fn, supports[fr["support"]]["stiffness"])
+                asm.spring(h, fn, supports[fr["support"]].get("damping", 0.0), which="Cf")
             stations[fname] = fn
             frame_dofs[fname] = fn
-    elif model_kind == "modal":
-        for name, shape in seat_map.items():
-            if name not in sup_names:
+    elif stator.kind == "modal":
+        for name, shape in stator.seat_map.items():
+            if name not in supports:
                 stations[name] = ("modal", shape)  # type: ignore[assignment]
                 # a frame's energy share (sim.modal): the modal stator's, all of it
-                frame_dofs[name] = modal_idx
+                frame_dofs[name] = stator.modal_idx
+    return stations, frame_dofs
 
-    mats_out = asm.matrices()
-    M, K, G = mats_out["M"], mats_out["K"], mats_out["G"]
-    # ---- Rayleigh damping, eq. (30)-(31)
-    dmp = cfg["damping"]
+
+def _rayleigh(dmp: dict, mats: dict[str, np.ndarray]) -> tuple[np.ndarray, float, float]:
+    """C = α M + β K (eq. 30-31, α and β from ξ at f1 and f2) over all but the frames' local
+    modes, which carry their own ξ (Cfr), plus the discrete dashpots (Cf). Returns (C, α, β)."""
     w1, w2 = 2 * np.pi * dmp["f1"], 2 * np.pi * dmp["f2"]
     alpha = 2 * dmp["ratio"] * w1 * w2 / (w1 + w2)
     beta = 2 * dmp["ratio"] / (w1 + w2)
-    C = (alpha * (M - mats_out["Mfr"]) + beta * (K - mats_out["Kfr"]) + mats_out["Cfr"]
-         + mats_out["Cf"])
-    # ---- gravity along -y on every translational y DOF with mass
-    g = cfg.get("gravity", {}).get("g", 0.0)
+    C = (alpha * (mats["M"] - mats["Mfr"]) + beta * (mats["K"] - mats["Kfr"]) + mats["Cfr"]
+         + mats["Cf"])
+    return C, alpha, beta
+
+
+def _gravity(asm: _Assembler, M: np.ndarray, g: float) -> np.ndarray:
+    """The static load −g M e_y: gravity along −y on every node's translational y DOF (modal
+    coordinates have no direction, so none on them)."""
     ydir = np.zeros(asm.n)
     for name, idx in asm.dofs.items():
         if name != "stator_modal":
             ydir[idx[0]] = 1.0
-    Fg = -g * (M @ ydir)
-    return Model(M=M, K=K, G=G, C=C, K_crb_linear=K + mats_out["Kcrb"], node_x=asm.node_x,
-                 dofs=asm.dofs, stations=stations, unbalance=unbalance, gravity=Fg,
-                 crb=crb, crb_journal=crb_j, crb_housing=crb_h, rotor_nodes=rotor_nodes,
-                 stator_nodes=stator_nodes, rayleigh=(alpha, beta), frame_dofs=frame_dofs)
+    return -g * (M @ ydir)
+
+
+def build_model(cfg: dict) -> Model:
+    """Assemble M, K, G, C and the DOF maps of the rig described by ``cfg``: the rotor, the
+    stator, the supports joining them, the frames' local modes, damping and gravity."""
+    asm = _Assembler()
+    supports = {s: cfg[s] for s in _supports(cfg)}
+    rotor = _rotor(asm, cfg, supports)
+    stator = _stator(asm, cfg, supports)
+    carried = _carried(stator)
+    housings, crb = _join_supports(asm, cfg, supports, rotor, stator, carried)
+    frame_stations, frame_dofs = _frames(asm, supports, housings, stator, carried)
+    mats = asm.matrices()
+    M, K, G = mats["M"], mats["K"], mats["G"]
+    C, alpha, beta = _rayleigh(cfg["damping"], mats)
+    crb_p, crb_j, crb_h = crb if crb is not None else (None, None, None)
+    g = cfg.get("gravity", {}).get("g", 0.0)
+    return Model(M=M, K=K, G=G, C=C, K_crb_linear=K + mats["Kcrb"], node_x=asm.node_x,
+                 dofs=asm.dofs, stations={**rotor.stations, **housings, **frame_stations},
+                 unbalance=_unbalance(asm, cfg, rotor), gravity=_gravity(asm, M, g),
+                 crb=crb_p, crb_journal=crb_j, crb_housing=crb_h, rotor_nodes=rotor.nodes,
+                 stator_nodes=stator.nodes, rayleigh=(alpha, beta), frame_dofs=frame_dofs)
 
 
 def station_matrix(model: Model, names=STATIONS) -> tuple[list[str], np.ndarray]:
