@@ -85,10 +85,13 @@ def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, ksli
     the outer-race dip of the module docstring (depth 0: none; see :func:`defect_array`).
     Returns the event function g = max_jk s_jk (m): > 0 in contact, < 0 in the clearance.
     """
-    for i in range(4):
-        out_f[i] = 0.0
-        for k in range(4):
-            out_J[i, k] = 0.0
+    # the force and the Jacobian are summed in registers, each entry in slice order (summing
+    # into out_f / out_J in memory waited on a store and a load per term)
+    f0 = f1 = f2 = f3 = 0.0
+    j00 = j01 = j02 = j03 = 0.0
+    j10 = j11 = j12 = j13 = 0.0
+    j20 = j21 = j22 = j23 = 0.0
+    j30 = j31 = j32 = j33 = 0.0
     half_len = 0.0
     for k in range(xk.shape[0]):
         if abs(xk[k]) > half_len:
@@ -141,14 +144,50 @@ def crb_force_at(x, xdot, damp, dxdot_dx, cage_angle, c_eff, nroll, xk, h2, ksli
                     continue
                 q += qd
                 dq = dq * (1.0 + damp * dxdot_dx)
-            out_f[0] -= q * g0
-            out_f[1] -= q * g1
-            out_f[2] -= q * g2
-            out_f[3] -= q * g3
-            gv = (g0, g1, g2, g3)
-            for a in range(4):
-                for b in range(4):
-                    out_J[a, b] -= dq * gv[a] * gv[b]
+            f0 -= q * g0
+            f1 -= q * g1
+            f2 -= q * g2
+            f3 -= q * g3
+            d0 = dq * g0
+            d1 = dq * g1
+            d2 = dq * g2
+            d3 = dq * g3
+            j00 -= d0 * g0
+            j01 -= d0 * g1
+            j02 -= d0 * g2
+            j03 -= d0 * g3
+            j10 -= d1 * g0
+            j11 -= d1 * g1
+            j12 -= d1 * g2
+            j13 -= d1 * g3
+            j20 -= d2 * g0
+            j21 -= d2 * g1
+            j22 -= d2 * g2
+            j23 -= d2 * g3
+            j30 -= d3 * g0
+            j31 -= d3 * g1
+            j32 -= d3 * g2
+            j33 -= d3 * g3
+    out_f[0] = f0
+    out_f[1] = f1
+    out_f[2] = f2
+    out_f[3] = f3
+    out_J[0, 0] = j00
+    out_J[0, 1] = j01
+    out_J[0, 2] = j02
+    out_J[0, 3] = j03
+    out_J[1, 0] = j10
+    out_J[1, 1] = j11
+    out_J[1, 2] = j12
+    out_J[1, 3] = j13
+    out_J[2, 0] = j20
+    out_J[2, 1] = j21
+    out_J[2, 2] = j22
+    out_J[2, 3] = j23
+    out_J[3, 0] = j30
+    out_J[3, 1] = j31
+    out_J[3, 2] = j32
+    out_J[3, 3] = j33
     return g
 
 

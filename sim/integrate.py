@@ -161,13 +161,62 @@ def _solve4(A, b, out):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _project(PT, q, out):
-    """out = P q, summed as Σ_k Pᵀ[k] q[k]: every lane at once (the compiler vectorises it
-    without fastmath), each lane's sum in k order, as a row-by-row dot product would."""
-    for i in range(out.shape[0]):
-        out[i] = 0.0
+    """out = P q for the 4 bearing coordinates (PT = Pᵀ, one row per DOF), each lane summed
+    in k order as a row-by-row dot product would; the sums run in registers (summing into
+    ``out`` in memory waited on a store and a load per term)."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
     for k in range(q.shape[0]):
-        for i in range(out.shape[0]):
-            out[i] += PT[k, i] * q[k]
+        qk = q[k]
+        s0 += PT[k, 0] * qk
+        s1 += PT[k, 1] * qk
+        s2 += PT[k, 2] * qk
+        s3 += PT[k, 3] * qk
+    out[0] = s0
+    out[1] = s1
+    out[2] = s2
+    out[3] = s3
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _outputs(OT, q, v, Y, V, row):
+    """Y[row] = O q and V[row] = O v (OT = Oᵀ), each lane summed in k order, four lanes at a
+    time in registers."""
+    n = q.shape[0]
+    no = OT.shape[1]
+    i0 = 0
+    while i0 < no:
+        m = min(4, no - i0)
+        y0 = y1 = y2 = y3 = 0.0
+        v0 = v1 = v2 = v3 = 0.0
+        if m == 4:
+            for k in range(n):
+                qk = q[k]
+                vk = v[k]
+                y0 += OT[k, i0] * qk
+                y1 += OT[k, i0 + 1] * qk
+                y2 += OT[k, i0 + 2] * qk
+                y3 += OT[k, i0 + 3] * qk
+                v0 += OT[k, i0] * vk
+                v1 += OT[k, i0 + 1] * vk
+                v2 += OT[k, i0 + 2] * vk
+                v3 += OT[k, i0 + 3] * vk
+            Y[row, i0 + 1] = y1
+            Y[row, i0 + 2] = y2
+            Y[row, i0 + 3] = y3
+            V[row, i0 + 1] = v1
+            V[row, i0 + 2] = v2
+            V[row, i0 + 3] = v3
+        else:
+            m = 1
+            for k in range(n):
+                y0 += OT[k, i0] * q[k]
+                v0 += OT[k, i0] * v[k]
+        Y[row, i0] = y0
+        V[row, i0] = v0
+        i0 += m
 
 
 @njit(cache=True, error_model="numpy")
@@ -412,6 +461,19 @@ def _law_at(qv, vv, damp, t, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clear
                 nroll, xk, h2, kslice, defect, f, J)
 
 
+@njit(cache=True, error_model="numpy")
+def _open_bound(qv, PT, xoff, clearance, half_len, h2min, rel):
+    """An upper bound of the event function g at the reduced state qv that needs no roller:
+    every slice's interference s_jk (sim.bearing) is at most |(δy, δz)| + half_len·|(γy, γz)|
+    − clearance − min_k 2h(x_k), since the centrifugal gap and a defect's dip only take
+    interference away. rel: scratch (4)."""
+    _project(PT, qv, rel)
+    for i in range(4):
+        rel[i] -= xoff[i]
+    return (np.sqrt(rel[0] * rel[0] + rel[1] * rel[1]) + half_len * np.sqrt(rel[2] * rel[2] + rel[3] * rel[3])
+            - clearance - h2min)
+
+
 # The same functions inlined into the caller (numba's IR inlining): a call of _step passes
 # ~30 arrays, and that costs more than the step's own arithmetic outside contact (0.9 µs
 # against 0.6 µs). The arithmetic is that of the called functions, operation for operation.
@@ -434,6 +496,7 @@ for _f in (_speed, _add_load, _c_eff, _hermite):
     _INLINE[_f.__name__] = _inlining(_f)
 _step_inline = _inlining(_step)
 _law_at_inline = _inlining(_law_at)
+_open_bound_inline = _inlining(_open_bound)
 _g_hermite_inline = _inlining(_g_hermite)
 
 FROZEN, EVENT, IMPLICIT, EVENT_EXACT = 0, 1, 2, 3   # contact-state handling within a step
@@ -448,6 +511,12 @@ FACTOR_NODE_RAD_S = 1.0
 # Newmark step, so nothing is interpolated). Chosen: a period of the stiffest mode then
 # spans fewer than π steps.
 EXACT_SPLIT_OMEGA_H = 2.0
+# A step that ends with the bound of :func:`_open_bound` below −OPEN_MARGIN (m) is out of
+# contact for certain: the law is not evaluated for its g, which only its sign is needed of
+# there (the bound is kept in its place; the exact g is computed when an event needs it, so
+# the results are those of evaluating the law at every step, bit for bit). The margin covers
+# the rounding of the bound's few operations (~1e-20 m) many times over.
+OPEN_MARGIN = 1e-12
 # Events closer than MIN_SPLIT·h to a step boundary are taken at the boundary: the split's
 # look-ahead step would buy an onset-time shift ≤ MIN_SPLIT·h = 0.4 µs at 25.6 kHz.
 MIN_SPLIT = 1e-2
@@ -514,6 +583,10 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     Minv = np.linalg.inv(M)
     PT = np.ascontiguousarray(P.T)   # the projections of the hot loop, one row per DOF
     OT = np.ascontiguousarray(O.T)
+    half_len = np.max(np.abs(xk))
+    h2min = np.min(h2)
+    g_exact = True          # g_prev is the law's own value (else the bound of _open_bound)
+    t_prev = t0
     w0, _, th0 = _speed(t0, tk, wk, thk)
     w_fact = w0
     step0 = 0
@@ -556,18 +629,25 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                 stats[2] += 1
         in0 = g_prev > 0.0
         law0 = use_crb and (in0 or method == IMPLICIT)
+        g_now = True
         if lean:
             g, it, _, rb = _step_inline(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD, crbp, law0,
                                         Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
             if use_crb and not law0:
-                g = _law_at_inline(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
-                                   cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+                g = _open_bound_inline(qn, PT, xoff, clearance, half_len, h2min, rel4)
+                g_now = g > -OPEN_MARGIN
+                if g_now:
+                    g = _law_at_inline(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                                       cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
         else:
             g, it, _, rb = _step(h, q, v, a, t1, fac, PT, xoff, tk, wk, thk, U, ph, LD, crbp, law0,
                                  Br, rub, defect, qn, vn, an, f, J, FR, PR, fprev)
             if use_crb and not law0:
-                g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance, cage_ratio,
-                            cage0, centr, defect, f, J, rel4, xd4)
+                g = _open_bound(qn, PT, xoff, clearance, half_len, h2min, rel4)
+                g_now = g > -OPEN_MARGIN
+                if g_now:
+                    g = _law_at(qn, qn, 0.0, t1, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                                cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
         stats[1] += it
         if use_crb and not law0:
             for i in range(4):
@@ -585,6 +665,12 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
                 # the same bracket test as bisection, in 5–10 evaluations instead of 30
                 lo = 0.0
                 hi = 1.0
+                if not g_exact:
+                    # the last step kept the bound: the law's g there, as it would have given it
+                    g_prev = _law_at(q, q, 0.0, t_prev, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                                     cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
+                    for i in range(4):
+                        f[i] = 0.0
                 glo = g_prev
                 ghi = g
                 side = 0
@@ -700,11 +786,12 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
         v, vn = vn, v
         a, an = an, a
         g_prev = g
+        g_exact = g_now
+        t_prev = t1
         for i in range(4):
             fprev[i] = f[i]
         if (step + 1) % decim == 0 and k_out < nout:
-            _project(OT, q, Y[k_out])
-            _project(OT, v, V[k_out])
+            _outputs(OT, q, v, Y, V, k_out)
             contact[k_out] = 1 if g > 0.0 else 0
             FB[k_out, 0] = f[0]
             FB[k_out, 1] = f[1]
@@ -714,6 +801,9 @@ def run(h, nsteps, decim, q0, v0, M, K, C, G, P, xoff, O, tk, wk, thk, Fg, By, B
     if progress.shape[0] > 0:
         progress[0] = nsteps
     if resume.shape[0] == n + 7:
+        if not g_exact:
+            g_prev = _law_at(q, q, 0.0, t_prev, PT, xoff, tk, wk, thk, nroll, xk, h2, kslice, clearance,
+                             cage_ratio, cage0, centr, defect, f, J, rel4, xd4)
         resume[:n] = a
         resume[n] = w_fact
         resume[n + 1] = g_prev
