@@ -363,11 +363,12 @@ def _check_value(v: Any, like: Any, key: str, defaults: dict[str, Any]) -> Any:
 
 def _check_values(cfg: dict[str, Any]) -> None:
     for key, v in _leaves(cfg, ""):
-        for pat, op, bound in _BOUNDS:
-            if _match(key, pat) and not _OPS[op](v, bound):
+        bounds, enums = _rules(key)
+        for op, bound in bounds:
+            if not _OPS[op](v, bound):
                 raise ConfigError(f"{key} must be {op} {_num(bound)} (got {_num(v)})")
-        for pat, allowed in _ENUMS.items():
-            if _match(key, pat) and v not in allowed:
+        for allowed in enums:
+            if v not in allowed:
                 choices = " | ".join(f"'{a}'" for a in allowed)
                 raise ConfigError(f"{key} must be one of {choices} (got {_show(v)})")
     ep = cfg["bus"]["endpoint"]
@@ -504,6 +505,14 @@ def _leaves(tree: Any, key: str):
 def _match(key: str, pattern: str) -> bool:
     """``pattern`` with ``*`` after a table name = any digits, ``materials.*`` = any name."""
     return _pattern(pattern).fullmatch(key) is not None
+
+
+@functools.lru_cache(maxsize=4096)
+def _rules(key: str) -> tuple[tuple[tuple[str, float], ...], tuple[Any, ...]]:
+    """The bounds (op, bound) and the enumerations that apply to ``key``, in table order
+    (every campaign run checks the same few hundred keys against every pattern)."""
+    return (tuple((op, bound) for pat, op, bound in _BOUNDS if _match(key, pat)),
+            tuple(allowed for pat, allowed in _ENUMS.items() if _match(key, pat)))
 
 
 @functools.lru_cache(maxsize=None)
