@@ -31,18 +31,9 @@ class Modes:
 def modes(model: Model, speed_rpm: float, *, fmax_hz: float = 1000.0, frame: str = "frame3",
           damped: bool = False) -> Modes:
     """Eigenmodes at spin speed Ω from the first-order form of M q̈ + (C + ΩG) q̇ + K q = 0."""
-    M, K = model.M, model.K_crb_linear
+    M = model.M
     n = model.ndof
-    W = speed_rpm * RPM
-    D = (model.C if damped else 0.0) + W * model.G
-    # the standard form A = [[0, I], [−M⁻¹K, −M⁻¹D]] (M is positive definite): the same
-    # eigenvalues as the pencil (A, diag(I, M)), to ~1e-8 relative, in a fifth of the time
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    A[n:, :n] = -K
-    A[n:, n:] = -D
-    A[n:] = np.linalg.solve(M, A[n:])
-    lam, vec = sla.eig(A)
+    lam, vec = sla.eig(_state_matrix(model, speed_rpm, damped))
     keep = (lam.imag > 1e-6) & (lam.imag / (2 * np.pi) < fmax_hz)
     lam, vec = lam[keep], vec[:n, keep]
     order = np.argsort(lam.imag)
@@ -65,6 +56,20 @@ def modes(model: Model, speed_rpm: float, *, fmax_hz: float = 1000.0, frame: str
         s = np.sum(np.imag(np.conj(vec[y, k]) * vec[z, k]))
         whirl.append("F" if s < 0 else "B")
     return Modes(speed_rpm, f, whirl, e_frame, vec)
+
+
+def _state_matrix(model: Model, speed_rpm: float, damped: bool = False) -> np.ndarray:
+    """The standard form A = [[0, I], [−M⁻¹K, −M⁻¹D]] of M q̈ + D q̇ + K q = 0, D = (C) + ΩG
+    (M is positive definite): the same eigenvalues as the pencil (A, diag(I, M)), to ~1e-8
+    relative, in a fifth of the time."""
+    n = model.ndof
+    W = speed_rpm * RPM
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = -model.K_crb_linear
+    A[n:, n:] = -((model.C if damped else 0.0) + W * model.G)
+    A[n:] = np.linalg.solve(model.M, A[n:])
+    return A
 
 
 def energy_share(vec: np.ndarray, Mv: np.ndarray, dofs: np.ndarray) -> np.ndarray:
@@ -135,8 +140,7 @@ def stator_mode(model: Model, speed_rpm: float = 0.0, frame: str = "frame3") -> 
     ``eigh`` in a tenth of the time of the first-order ``eig``, and kept by model (every run's
     metadata asks for it, a campaign's runs share a handful of models)."""
     if speed_rpm != 0.0:
-        m = modes(model, speed_rpm, fmax_hz=2000.0, frame=frame)
-        return float(m.frequencies_hz[int(np.argmax(m.frame_share))])
+        return _stator_mode_near_rest(model, speed_rpm, frame)
     key = (hashlib.sha1(model.K_crb_linear.tobytes() + model.M.tobytes()).hexdigest(), frame)
     if key not in _STANDSTILL:
         if len(_STANDSTILL) > 64:
@@ -146,6 +150,33 @@ def stator_mode(model: Model, speed_rpm: float = 0.0, frame: str = "frame3") -> 
 
 
 _STANDSTILL: dict = {}        # (hash of K and M, frame) → the frame mode at rest (Hz)
+
+
+# How many modes nearest the frame mode at rest :func:`stator_mode` looks among at speed: the
+# gyroscopic terms move a stator mode little and split a veering pair about it, so the mode
+# with the largest frame share is among the nearest few (tests/test_modal.py checks it
+# against every mode of :func:`modes` over the speed range, healthy and with the clearance)
+NEAR_REST_MODES = 8
+
+
+def _stator_mode_near_rest(model: Model, speed_rpm: float, frame: str) -> float:
+    """The frame mode at speed among the NEAR_REST_MODES modes nearest the one at rest, by
+    shift-invert Arnoldi on the undamped standard form (a campaign's every faulty run asks
+    for it; the full eigenproblem took a tenth of a run). The start vector is fixed, so the
+    answer is the same in every process."""
+    from scipy.sparse.linalg import eigs
+
+    n = model.ndof
+    f0 = stator_mode(model, 0.0, frame)
+    A = _state_matrix(model, speed_rpm)
+    lam, vec = eigs(A, k=NEAR_REST_MODES, sigma=2j * np.pi * f0, v0=np.ones(2 * n))
+    keep = lam.imag > 1e-6
+    lam, vec = lam[keep], vec[:n, keep]
+    fr = model.frame_dofs.get(frame, np.array([], int))
+    if not len(fr) or not len(lam):
+        return float(modes(model, speed_rpm, fmax_hz=2000.0, frame=frame).frequencies_hz[0])
+    share = energy_share(vec, model.M @ vec, fr)
+    return float(lam[int(np.argmax(share))].imag / (2 * np.pi))
 
 
 def _stator_mode_at_rest(model: Model, frame: str) -> float:

@@ -57,6 +57,19 @@ def _pairs_below_450_at_rest(model):
     return [(float(m.frequencies_hz[i]), float(m.frame_share[i])) for i in order[0::2]]
 
 
+@pytest.mark.parametrize("sets", [[], ["bearing3.clearance=0.0"], ["stator.frame3.stiffness_scale=0.8", "stator.frame3.coupling=0.6"]])
+def test_the_frame_mode_at_speed_is_the_one_every_mode_of_the_speed_names(sets):
+    # stator_mode looks among the modes nearest the one at rest; modes() solves them all. The
+    # frame mode moves 0.02 Hz from 1000 to 7000 rpm: returning the mode at rest would fail
+    from rig.config import apply_sets
+
+    m = build_model(apply_sets(load_config(), sets))
+    for rpm in (1000.0, 3405.0, 5000.0, 5230.0, 5600.0, 7000.0):
+        md = modal.modes(m, rpm, fmax_hz=2000.0)
+        assert modal.stator_mode(m, rpm) == pytest.approx(md.frequencies_hz[int(np.argmax(md.frame_share))],
+                                                          abs=1e-6)
+
+
 @pytest.mark.xfail(strict=True, raises=AssertionError,
                    reason="measured: 6 rotor pairs below the stator mode (50, 79, 112, 189, 271, "
                    "279 Hz at rest), the stator mode the 7th: the elongated shaft's own bending (112, 189 Hz) "
