@@ -159,6 +159,7 @@ class Simulator:
         self.contact_damping = m.rayleigh[1] if cfg["damping"].get("bearing", True) else 0.0
         self.xoff = np.zeros(4)
         self.q_static = np.zeros(self.red.n)
+        self._bound_rows = None
         self._align_and_static()
         red = self.red
         self.params = KernelParams(
@@ -324,8 +325,11 @@ class Simulator:
         ``self.labels``), the first such sample, so an orbit that only passes through the
         bound between block ends is caught; then in the reduced end state ``q`` at ``t_s``
         (every station, not only the sensed ones)."""
+        if self._bound_rows is None:     # every block asks: built once per simulator
+            names = list(self.model.stations)
+            self._bound_rows = (names, station_matrix(self.model, names)[1] @ self.red.T, self.O @ self.q_static)
+        names, rows, rest = self._bound_rows
         if y is not None and len(y):
-            rest = self.O @ self.q_static
             first = None                                    # (sample, station column pair, r)
             for k in range(0, len(self.labels), 2):         # a pair at a time: no copy of y
                 r_m = np.hypot(y[:, k] - rest[k], y[:, k + 1] - rest[k + 1])
@@ -335,9 +339,7 @@ class Simulator:
             if first is not None:
                 i, k, r = first
                 self._diverged(self.labels[k].rsplit("_", 1)[0], float(r), float(t_y[i]))
-        names = list(self.model.stations)
-        _, rows = station_matrix(self.model, names)
-        d = rows @ (self.red.T @ (np.asarray(q, float) - self.q_static))
+        d = rows @ (np.asarray(q, float) - self.q_static)
         r_m = np.hypot(d[0::2], d[1::2])
         k = int(np.argmax(np.nan_to_num(r_m, nan=np.inf)))
         if not r_m[k] <= DIVERGED_M:                 # NaN too
