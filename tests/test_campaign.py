@@ -178,8 +178,8 @@ def test_clearance_fault_the_f_m_line_is_the_frame_mode(clearance_roc):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="issue target, measured on the 80 runs: the f_M ± f_r rule's AUC 0.074 at the frame "
-                          "mode (± 2 %), 0.978 at any frequency, median |f_M error| 167 Hz: its best margin "
+                   reason="issue target, measured on the 80 runs: the f_M ± f_r rule's AUC 0.011 at the frame "
+                          "mode (± 2 %), 0.978 at any frequency, median |f_M error| 169 Hz: its best margin "
                           "in a faulty run is another non-synchronous family (docs/faults.md)")
 def test_clearance_fault_auc_at_least_0_95_at_the_frame_mode(clearance_roc):
     """Issue target: the built-in f_M ± f_r rule separates the documented clearance fault
