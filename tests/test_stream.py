@@ -58,3 +58,47 @@ def test_an_orbit_that_leaves_the_bound_between_block_ends_is_caught_when_it_doe
     y[6] = rest
     with pytest.raises(Diverged, match=r"t = 0\.508 s: frame3 is nan mm"):
         sim.check_bounded(sim.q_static, float(t[-1]), y, t)
+
+
+def test_a_live_source_computes_the_next_blocks_physics_while_it_measures_this_one(monkeypatch):
+    # RigSource.blocks: the kernel (it releases the GIL) runs on a thread of its own, so the
+    # DAQ and the encoding overlap with it; the blocks come out in order, as computed in line,
+    # and an exception of the physics reaches the consumer at the block it failed on
+    import copy
+    import threading
+
+    from rig.source.simulated import RigSource
+    from sim import simulate as simulate_mod
+
+    cfg = copy.deepcopy(load_config())
+    cfg["sim"]["settle"] = 0.05
+    threads, real_stream = [], simulate_mod.Simulator.stream
+
+    def spying_stream(self, *a, **k):
+        for r in real_stream(self, *a, **k):
+            threads.append(threading.get_ident())
+            yield r
+
+    monkeypatch.setattr(simulate_mod.Simulator, "stream", spying_stream)
+    prof = Profile.ramp(1000, 1100, 0.4)
+    blocks = list(RigSource(cfg, prof).blocks())
+    assert len(threads) == len(blocks) >= 8
+    assert set(threads[1:]) and threading.get_ident() not in threads[1:]   # the first is primed in line
+    monkeypatch.setattr(simulate_mod.Simulator, "stream", real_stream)
+    in_line = RigSource(cfg, prof)
+    in_line.prime()
+    expected = [in_line._block(r) for r in [in_line._pending, *in_line._stream]]
+    assert [[(m.topic, m.data) for m in b.messages] for b in blocks] == [[(m.topic, m.data) for m in b.messages] for b in expected]
+
+    def failing_stream(self, *a, **k):
+        it = real_stream(self, *a, **k)
+        yield next(it)
+        yield next(it)
+        raise simulate_mod.Diverged("the simulation diverged at t = 0.100 s: test")
+
+    monkeypatch.setattr(simulate_mod.Simulator, "stream", failing_stream)
+    got = []
+    with pytest.raises(simulate_mod.Diverged, match="test"):
+        for b in RigSource(cfg, prof).blocks():
+            got.append(b)
+    assert len(got) == 2

@@ -144,14 +144,14 @@ class Ahead:
         """A block (or the end) waits to be taken."""
         return not self._q.empty()
 
-    def get(self, stop: bus.StopFlag) -> "Block | None":
+    def get(self, stop: "bus.StopFlag | None" = None) -> "Block | None":
         """The next block (the previous one's place freed); None at the end or once
         ``stop`` is set."""
         if self._taken:
             self._taken = False
             self._room.release()
         while not self._done:
-            if stop.is_set():
+            if stop is not None and stop.is_set():
                 return None
             try:
                 item = self._q.get(timeout=0.1)

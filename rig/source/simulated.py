@@ -29,10 +29,15 @@ import numpy as np
 from rig import wire_pb2 as pb
 from rig.bus import wire
 from rig.config import ConfigError, check_sample_rate
+from rig.source.pacing import Ahead
 from sensors.daq import CHANNELS, Daq, to_engineering
 from sensors.faults import SensorFault, SensorFaultRuntime
 from sim.faults import Fault, FaultSchedule
 from sim.simulate import Profile, Simulator
+
+# Physics blocks computed ahead of their measurement (rig.source.pacing.Ahead): one in hand,
+# one more ready
+PHYSICS_AHEAD = 2
 
 
 @dataclass
@@ -172,12 +177,20 @@ class RigSource:
             self._pending = next(self._stream, None)
 
     def blocks(self) -> Iterator[Block]:
+        """The run's blocks in order. The physics of the next block is computed on a thread
+        while this one is measured and encoded: the kernel releases the GIL, so on two cores
+        a block costs the larger of the two instead of their sum (at 8 × 409.6 kHz the DAQ
+        and the encoding are a third of it)."""
         self.prime()
         if self._pending is not None:
             r, self._pending = self._pending, None
             yield self._block(r)
-        for r in self._stream:
-            yield self._block(r)
+        physics = Ahead(self._stream, PHYSICS_AHEAD)
+        try:
+            while (r := physics.get()) is not None:
+                yield self._block(r)
+        finally:
+            physics.close()
 
     def _measure(self, r):
         """The DAQ's block for simulator block r, with the sensor faults: (MeasuredBlock,
