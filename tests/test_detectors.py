@@ -14,7 +14,7 @@ def test_outer_race_defect_lines_in_the_envelope_spectrum():
     3000 rpm, zero clearance. The envelope spectrum (1–5 kHz band) of the support3 pickups
     shows the outer-race pass BPFO = 5.73 f_r ≈ 30 dB above its level in the healthy rig
     (which has a weak BPFO of its own: the rollers' varying compliance)."""
-    from rig.source.scenario import parse_scenario, source_for
+    from rig.source.scenario import parse_scenario, scenario_plan
 
     cfg = load_config()
     bpfo = 0.5 * 14 * (1 - 0.011 / 0.0605) * 50.0
@@ -22,7 +22,7 @@ def test_outer_race_defect_lines_in_the_envelope_spectrum():
     for name, faults in (("healthy", []), ("spall", [{"type": "outer_race", "width_m": 1e-3, "depth_m": 1e-4}])):
         doc = {"scenario": {"seed": 3}, "profile": {"rpm": 3000.0, "duration_s": 1.0, "settle_s": 0.5},
                "config": {"bearing3.clearance": 0.0}, "fault": faults}
-        a = source_for(cfg, parse_scenario(doc), rig_id="t").arrays()
+        a = scenario_plan(cfg, parse_scenario(doc)).source(rig_id="t", start_ns=0).arrays()
         data = RunData(a["channels"], a["fs_hz"], a["t0_s"], a["rpm"], a["keyphasor_s"],
                        meta={"config": cfg, "window_s": 1.0})
         got[name] = list(envelope(data, band_hz=(1000.0, 5000.0), harmonics=1))[0]

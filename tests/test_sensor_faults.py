@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rig.config import load_config
-from rig.source.scenario import parse_scenario, source_for
+from rig.source.scenario import parse_scenario, scenario_plan
 from sensors.daq import CHANNELS, Daq
 from sensors.faults import (Dropout, KeyphasorMiss, NoiseBurst, ProbeSaturation, SensorFaultRuntime,
                             sensor_fault_from_dict)
@@ -16,7 +16,7 @@ CFG = load_config()
 def _arrays(faults, seed=4, duration=1.0):
     doc = {"scenario": {"seed": seed}, "profile": {"rpm": 3000.0, "duration_s": duration, "settle_s": 0.1},
            "config": {"bearing3.clearance": 0.0}, "fault": faults}
-    return source_for(CFG, parse_scenario(doc), rig_id="t").arrays()
+    return scenario_plan(CFG, parse_scenario(doc)).source(rig_id="t", start_ns=0).arrays()
 
 
 @pytest.fixture(scope="module")

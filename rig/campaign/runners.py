@@ -21,7 +21,7 @@ from rig.campaign.spec import SPEC_VERSION, CampaignSpec, Task, load_spec, tasks
 from rig.config import is_loopback
 from rig.errors import InputError, input_message
 from rig.files import output_dir
-from rig.source.scenario import parse_scenario, source_for
+from rig.source.scenario import parse_scenario, scenario_plan
 
 
 _CACHE: dict = {}
@@ -64,9 +64,10 @@ def execute(task: Task | dict) -> dict:
     out = {"run_id": t.run_id, "class": t.cls, "index": t.index, "positive": t.positive}
     try:
         sc = parse_scenario(t.doc, name=t.cls)
-        rig = sc.rig_config(t.cfg)
+        run = scenario_plan(t.cfg, sc)
+        rig = run.cfg
         sim = _simulator(rig)
-        src = source_for(t.cfg, sc, rig_id="campaign", simulator=sim)
+        src = run.source(rig_id="campaign", start_ns=0, simulator=sim)
         a = src.arrays()
         meta = {"config": t.cfg, "calibration": src.calibration, "window_s": t.window_s}
         data = RunData(channels=a["channels"], fs_hz=a["fs_hz"], t0_s=a["t0_s"], rpm=a["rpm"],

@@ -286,18 +286,6 @@ def _toml_value(v) -> str:
 
 # ---------------------------------------------------------------- running
 
-def source_for(cfg: dict, scenario: Scenario, *, rig_id: str, start_ns: int = 0, simulator=None,
-               profile: Profile | None = None):
-    """The RigSource of ``scenario`` on the rig ``cfg`` (as loaded, before the scenario)."""
-    from rig.source.simulated import RigSource
-
-    rig = scenario.rig_config(cfg)
-    return RigSource(rig, profile or scenario.speed_profile(rig), rig_id=rig_id, start_ns=start_ns,
-                     block_s=float(rig["run"]["block_s"]), simulator=simulator,
-                     settle_s=scenario.settle_s(rig), faults=scenario.faults,
-                     fault_seed=int(rig["daq"]["seed"]), scenario=scenario.to_dict())
-
-
 @dataclass
 class Plan:
     """What a run runs, the one input of ``rig run`` and ``rig simulate`` alike: the rig
@@ -338,12 +326,13 @@ class Plan:
         """The line that names the scenario and its faults (None for a plain run)."""
         return describe(self.scenario) if self.scenario is not None else None
 
-    def source(self, *, rig_id: str, start_ns: int):
-        """The RigSource of this run (its messages, live or into a file)."""
+    def source(self, *, rig_id: str, start_ns: int, simulator=None):
+        """The RigSource of this run (its messages, live, into a file or as arrays);
+        ``simulator``: one already built for ``cfg`` (a campaign reuses its reduction)."""
         from rig.source.simulated import RigSource
 
         return RigSource(self.cfg, self.profile, rig_id=rig_id, start_ns=start_ns,
-                         block_s=float(self.cfg["run"]["block_s"]), faults=self.faults,
+                         block_s=float(self.cfg["run"]["block_s"]), simulator=simulator, faults=self.faults,
                          fault_seed=int(self.cfg["daq"]["seed"]), scenario=self.document)
 
 
@@ -354,11 +343,17 @@ def plan(cfg: dict, scenario: str | Path | None = None, *, rpm: float | None = N
     for a bad scenario file, or ``--rpm``/``--ramp`` without ``--duration``."""
     if scenario is None:
         return Plan(cfg, profile_for(None, cfg, rpm, ramp, duration))
-    sc = load_scenario(scenario)
-    rig = sc.rig_config(cfg)
-    profile = profile_for(sc, rig, rpm, ramp, duration)
-    rig["sim"] = {**rig["sim"], "settle": sc.settle_s(rig)}
-    return Plan(rig, profile, sc)
+    return scenario_plan(cfg, load_scenario(scenario), rpm=rpm, ramp=ramp, duration=duration)
+
+
+def scenario_plan(cfg: dict, scenario: Scenario, *, rpm: float | None = None,
+                  ramp: tuple[float, float] | None = None, duration: float | None = None) -> Plan:
+    """The run of ``scenario`` on the rig ``cfg`` (as loaded, before the scenario): its rig
+    with the settle it asks for, and its speed profile or the command line's."""
+    rig = scenario.rig_config(cfg)
+    profile = profile_for(scenario, rig, rpm, ramp, duration)
+    rig["sim"] = {**rig["sim"], "settle": scenario.settle_s(rig)}
+    return Plan(rig, profile, scenario)
 
 
 def describe(scenario: Scenario) -> str:
