@@ -154,8 +154,9 @@ _STANDSTILL: dict = {}        # (hash of K and M, frame) → the frame mode at r
 
 # How many modes nearest the frame mode at rest :func:`stator_mode` looks among at speed: the
 # gyroscopic terms move a stator mode little and split a veering pair about it, so the mode
-# with the largest frame share is among the nearest few (tests/test_modal.py checks it
-# against every mode of :func:`modes` over the speed range, healthy and with the clearance)
+# with the largest frame share is among the nearest few (tests/test_calibration_linear.py
+# checks it against every mode of :func:`modes` over 1000–7000 rpm: the default rig, zero
+# clearance, a softer and more strongly coupled frame)
 NEAR_REST_MODES = 8
 
 
@@ -174,7 +175,9 @@ def _stator_mode_near_rest(model: Model, speed_rpm: float, frame: str) -> float:
     lam, vec = lam[keep], vec[:n, keep]
     fr = model.frame_dofs.get(frame, np.array([], int))
     if not len(fr) or not len(lam):
-        return float(modes(model, speed_rpm, fmax_hz=2000.0, frame=frame).frequencies_hz[0])
+        # no frame to share in, or no mode near the one at rest: every mode of the speed
+        m = modes(model, speed_rpm, fmax_hz=2000.0, frame=frame)
+        return float(m.frequencies_hz[int(np.argmax(m.frame_share))])
     share = energy_share(vec, model.M @ vec, fr)
     return float(lam[int(np.argmax(share))].imag / (2 * np.pi))
 
