@@ -183,40 +183,41 @@ def _project(PT, q, out):
 @njit(cache=True, error_model="numpy", inline="always")
 def _outputs(OT, q, v, Y, V, row):
     """Y[row] = O q and V[row] = O v (OT = Oᵀ), each lane summed in k order, four lanes at a
-    time in registers."""
+    time in registers, the rest one at a time."""
     n = q.shape[0]
     no = OT.shape[1]
     i0 = 0
-    while i0 < no:
-        m = min(4, no - i0)
+    while i0 + 4 <= no:
         y0 = y1 = y2 = y3 = 0.0
         v0 = v1 = v2 = v3 = 0.0
-        if m == 4:
-            for k in range(n):
-                qk = q[k]
-                vk = v[k]
-                y0 += OT[k, i0] * qk
-                y1 += OT[k, i0 + 1] * qk
-                y2 += OT[k, i0 + 2] * qk
-                y3 += OT[k, i0 + 3] * qk
-                v0 += OT[k, i0] * vk
-                v1 += OT[k, i0 + 1] * vk
-                v2 += OT[k, i0 + 2] * vk
-                v3 += OT[k, i0 + 3] * vk
-            Y[row, i0 + 1] = y1
-            Y[row, i0 + 2] = y2
-            Y[row, i0 + 3] = y3
-            V[row, i0 + 1] = v1
-            V[row, i0 + 2] = v2
-            V[row, i0 + 3] = v3
-        else:
-            m = 1
-            for k in range(n):
-                y0 += OT[k, i0] * q[k]
-                v0 += OT[k, i0] * v[k]
+        for k in range(n):
+            qk = q[k]
+            vk = v[k]
+            y0 += OT[k, i0] * qk
+            y1 += OT[k, i0 + 1] * qk
+            y2 += OT[k, i0 + 2] * qk
+            y3 += OT[k, i0 + 3] * qk
+            v0 += OT[k, i0] * vk
+            v1 += OT[k, i0 + 1] * vk
+            v2 += OT[k, i0 + 2] * vk
+            v3 += OT[k, i0 + 3] * vk
         Y[row, i0] = y0
+        Y[row, i0 + 1] = y1
+        Y[row, i0 + 2] = y2
+        Y[row, i0 + 3] = y3
         V[row, i0] = v0
-        i0 += m
+        V[row, i0 + 1] = v1
+        V[row, i0 + 2] = v2
+        V[row, i0 + 3] = v3
+        i0 += 4
+    for i in range(i0, no):
+        y0 = 0.0
+        v0 = 0.0
+        for k in range(n):
+            y0 += OT[k, i] * q[k]
+            v0 += OT[k, i] * v[k]
+        Y[row, i] = y0
+        V[row, i] = v0
 
 
 @njit(cache=True, error_model="numpy")

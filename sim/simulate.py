@@ -178,9 +178,12 @@ class Simulator:
         self.contact_damping = m.rayleigh[1] if cfg["damping"].get("bearing", True) else 0.0
         self.xoff = np.zeros(4)
         self.q_static = np.zeros(self.red.n)
-        self._bound_rows = None
         self._align_and_static()
         red = self.red
+        # check_bounded's rows: every station's (y, z) from the reduced state, and the rest
+        # position of the outputs (every block of a stream is checked)
+        names = list(m.stations)
+        self._bound_rows = (names, station_matrix(m, names)[1] @ red.T, self.O @ self.q_static)
         self.params = KernelParams(
             K=red.K, C=red.C, By=self.By, Bz=self.Bz, U=self.U, ph=self.ph,
             LD=np.column_stack([np.ones(len(self.U)), np.zeros((len(self.U), 2))]),
@@ -344,9 +347,6 @@ class Simulator:
         ``self.labels``), the first such sample, so an orbit that only passes through the
         bound between block ends is caught; then in the reduced end state ``q`` at ``t_s``
         (every station, not only the sensed ones)."""
-        if self._bound_rows is None:     # every block asks: built once per simulator
-            names = list(self.model.stations)
-            self._bound_rows = (names, station_matrix(self.model, names)[1] @ self.red.T, self.O @ self.q_static)
         names, rows, rest = self._bound_rows
         if y is not None and len(y):
             first = None                                    # (sample, station column pair, r)
